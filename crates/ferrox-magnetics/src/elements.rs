@@ -1,0 +1,196 @@
+//! Magnetizable elements: the unknowns of the method of moments. Every element is a uniformly
+//! magnetized axis-aligned cuboid or a sphere with its own linear isotropic susceptibility.
+//! A *body* is a contiguous range of elements (a subdivided block, a particle cloud) that
+//! forces and torques are reported for.
+
+use crate::kernels::{cuboid, sphere};
+use ferrox_core::error::{FerroxError, Result};
+use ferrox_core::vec3::Vec3;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Shape {
+    Cuboid,
+    /// A sphere of radius `half[0]`.
+    Sphere,
+}
+
+/// A regular lattice of identical cuboid cells, which makes the interaction translation
+/// invariant (its tensors depend only on the index offset).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lattice {
+    pub origin: Vec3,
+    pub spacing: Vec3,
+    pub dims: [usize; 3],
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Body {
+    pub name: String,
+    pub start: usize,
+    pub end: usize,
+    /// Set when the body's elements are the cells of a lattice in x-fastest order.
+    pub lattice: Option<Lattice>,
+}
+
+/// Structure-of-arrays storage of all magnetizable elements of a system.
+#[derive(Debug, Clone, Default)]
+pub struct Elements {
+    pub centers: Vec<Vec3>,
+    pub half: Vec<Vec3>,
+    pub shape: Vec<Shape>,
+    pub chi: Vec<f64>,
+    pub body_of: Vec<usize>,
+    pub bodies: Vec<Body>,
+}
+
+fn check_chi(chi: f64, idx: usize) -> Result<()> {
+    if !(chi.is_finite() && chi > -1.0) {
+        return Err(FerroxError::invalid(format!("chi[{idx}]"), chi, "finite and > -1 (mu_r = 1 + chi > 0)"));
+    }
+    Ok(())
+}
+
+impl Elements {
+    pub fn len(&self) -> usize {
+        self.centers.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.centers.is_empty()
+    }
+
+    /// A cuboid block `size` centred at `center`, split into `cells` cells.
+    pub fn add_block(&mut self, name: &str, center: Vec3, size: Vec3, chi: f64, cells: [usize; 3]) -> Result<usize> {
+        ferrox_core::error::check_finite3("center", center)?;
+        ferrox_core::error::check_positive3("size", size)?;
+        check_chi(chi, 0)?;
+        if cells.iter().any(|&c| c == 0) {
+            return Err(FerroxError::invalid("cells", format!("{cells:?}"), "all counts >= 1"));
+        }
+        let total = cells[0].checked_mul(cells[1]).and_then(|v| v.checked_mul(cells[2]));
+        if total.is_none_or(|t| t > 50_000_000) {
+            return Err(FerroxError::invalid("cells", format!("{cells:?}"), "at most 5e7 cells in all"));
+        }
+        let spacing = [size[0] / cells[0] as f64, size[1] / cells[1] as f64, size[2] / cells[2] as f64];
+        let origin = [
+            center[0] - size[0] / 2.0 + spacing[0] / 2.0,
+            center[1] - size[1] / 2.0 + spacing[1] / 2.0,
+            center[2] - size[2] / 2.0 + spacing[2] / 2.0,
+        ];
+        let b = self.bodies.len();
+        let start = self.len();
+        let half = [spacing[0] / 2.0, spacing[1] / 2.0, spacing[2] / 2.0];
+        for k in 0..cells[2] {
+            for j in 0..cells[1] {
+                for i in 0..cells[0] {
+                    self.centers.push([
+                        origin[0] + i as f64 * spacing[0],
+                        origin[1] + j as f64 * spacing[1],
+                        origin[2] + k as f64 * spacing[2],
+                    ]);
+                    self.half.push(half);
+                    self.shape.push(Shape::Cuboid);
+                    self.chi.push(chi);
+                    self.body_of.push(b);
+                }
+            }
+        }
+        self.bodies.push(Body {
+            name: name.to_string(),
+            start,
+            end: self.len(),
+            lattice: Some(Lattice { origin, spacing, dims: cells }),
+        });
+        Ok(b)
+    }
+
+    /// Arbitrary elements: centres, full sizes (cuboids) or diameters (spheres), chi.
+    pub fn add_set(&mut self, name: &str, centers: &[Vec3], sizes: &[Vec3], chi: &[f64], shape: Shape) -> Result<usize> {
+        let n = centers.len();
+        if n == 0 {
+            return Err(FerroxError::invalid("centers", "0 elements", "at least one element"));
+        }
+        if sizes.len() != n {
+            return Err(FerroxError::invalid("sizes", format!("{} rows", sizes.len()), format!("{n} rows, one per centre")));
+        }
+        if chi.len() != n {
+            return Err(FerroxError::invalid("chi", format!("{} values", chi.len()), format!("{n} values, one per centre")));
+        }
+        for i in 0..n {
+            if !centers[i].iter().all(|v| v.is_finite()) {
+                return Err(FerroxError::invalid(format!("centers[{i}]"), format!("{:?}", centers[i]), "finite"));
+            }
+            if !sizes[i].iter().all(|v| v.is_finite() && *v > 0.0) {
+                return Err(FerroxError::invalid(format!("sizes[{i}]"), format!("{:?}", sizes[i]), "finite and > 0"));
+            }
+            if shape == Shape::Sphere && !(sizes[i][0] == sizes[i][1] && sizes[i][1] == sizes[i][2]) {
+                return Err(FerroxError::invalid(format!("sizes[{i}]"), format!("{:?}", sizes[i]), "equal components (the diameter) for a sphere"));
+            }
+            check_chi(chi[i], i)?;
+        }
+        let b = self.bodies.len();
+        let start = self.len();
+        for i in 0..n {
+            self.centers.push(centers[i]);
+            self.half.push([sizes[i][0] / 2.0, sizes[i][1] / 2.0, sizes[i][2] / 2.0]);
+            self.shape.push(shape);
+            self.chi.push(chi[i]);
+            self.body_of.push(b);
+        }
+        self.bodies.push(Body { name: name.to_string(), start, end: self.len(), lattice: None });
+        Ok(b)
+    }
+
+    #[inline(always)]
+    pub fn volume(&self, i: usize) -> f64 {
+        let h = self.half[i];
+        match self.shape[i] {
+            Shape::Cuboid => 8.0 * h[0] * h[1] * h[2],
+            Shape::Sphere => 4.0 / 3.0 * std::f64::consts::PI * h[0] * h[0] * h[0],
+        }
+    }
+
+    /// Demagnetizing tensor of element `j` at point `p`.
+    #[inline(always)]
+    pub fn tensor(&self, j: usize, p: Vec3) -> [f64; 6] {
+        let c = self.centers[j];
+        let q = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        match self.shape[j] {
+            Shape::Cuboid => cuboid::demag_tensor(q, self.half[j]),
+            Shape::Sphere => sphere::demag_tensor(q, self.half[j][0]),
+        }
+    }
+
+    /// `T_ijk` (third derivatives) of element `j` at `p`.
+    #[inline(always)]
+    pub fn third(&self, j: usize, p: Vec3) -> crate::kernels::Sym3x3 {
+        let c = self.centers[j];
+        let q = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        match self.shape[j] {
+            Shape::Cuboid => cuboid::psi_third_derivatives(q, self.half[j]),
+            Shape::Sphere => sphere::psi_third_derivatives(q, self.half[j][0]),
+        }
+    }
+
+    #[inline(always)]
+    pub fn inside_weight(&self, j: usize, p: Vec3) -> f64 {
+        let c = self.centers[j];
+        let q = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        match self.shape[j] {
+            Shape::Cuboid => cuboid::inside_weight(q, self.half[j]),
+            Shape::Sphere => sphere::inside_weight(q, self.half[j][0]),
+        }
+    }
+
+    pub fn body_bbox(&self, b: usize) -> (Vec3, Vec3) {
+        let body = &self.bodies[b];
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for i in body.start..body.end {
+            for d in 0..3 {
+                lo[d] = lo[d].min(self.centers[i][d] - self.half[i][d]);
+                hi[d] = hi[d].max(self.centers[i][d] + self.half[i][d]);
+            }
+        }
+        (lo, hi)
+    }
+}

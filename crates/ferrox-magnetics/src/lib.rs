@@ -1,0 +1,14 @@
+//! Method-of-moments magnetostatics for ferrox.
+//!
+//! Every magnetizable particle or cell is a uniformly magnetized volume element; sources are
+//! permanent magnets, box conductors and a uniform applied field. See [`system`] for the
+//! interaction equations and [`kernels`] for the closed-form element fields.
+
+pub mod elements;
+pub mod kernels;
+pub mod sources;
+pub mod system;
+
+pub use elements::{Body, Elements, Lattice, Shape};
+pub use sources::{BoxConductor, CuboidMagnet, Source, SphereMagnet, MU0};
+pub use system::{MagneticSystem, Method, Solution, SolveOptions, SolveReport, Wrench};

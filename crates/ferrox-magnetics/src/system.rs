@@ -1,0 +1,602 @@
+//! The magnetic system: sources plus magnetizable elements, the interaction equations of the
+//! method of moments and their solution.
+//!
+//! Collocation at element centres (thesis eqs. 2.56-2.60, with the self term the printed
+//! sums omit, see the digest's erratum): for every element `i`
+//! `M_i + chi_i sum_j N_j(x_i - x_j) M_j = chi_i H_src(x_i)`, the sum running over all `j`
+//! including `i` itself (`N_i(0)` is the element's own demagnetizing tensor, 1/3 I for a cube).
+//! Unknowns are magnetizations `M` [A/m]; polarizations are `J = mu0 M` [T].
+
+use crate::elements::{Elements, Shape};
+use crate::kernels::{cuboid, sym3_contract};
+use crate::sources::{Source, MU0};
+use ferrox_core::error::{FerroxError, Result};
+use ferrox_core::krylov::{gmres, GmresOptions, LinearOperator, Preconditioner};
+use ferrox_core::vec3::{cross, inverse, sub, sym_matvec, Mat3, Vec3};
+use rayon::prelude::*;
+use std::f64::consts::PI;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Dense LU up to `AUTO_LU_MAX_UNKNOWNS`, dense GMRES above.
+    Auto,
+    /// Dense matrix, LU with partial pivoting (faer).
+    DenseLu,
+    /// Dense matrix, restarted GMRES with a 3x3 block-Jacobi preconditioner.
+    DenseGmres,
+}
+
+/// Above this many unknowns `Auto` switches from LU (O(n^3)) to GMRES (O(n^2) per iteration).
+/// 6000 unknowns factor in well under a second on two cores.
+pub const AUTO_LU_MAX_UNKNOWNS: usize = 6000;
+
+#[derive(Debug, Clone, Copy)]
+pub struct SolveOptions {
+    pub method: Method,
+    pub gmres: GmresOptions,
+}
+
+impl Default for SolveOptions {
+    fn default() -> Self {
+        SolveOptions { method: Method::Auto, gmres: GmresOptions { tolerance: 1e-10, restart: 80, max_iterations: 3000 } }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct SolveReport {
+    pub method: Method,
+    pub unknowns: usize,
+    pub iterations: usize,
+    pub relative_residual: f64,
+    pub assembly_seconds: f64,
+    pub solve_seconds: f64,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct MagneticSystem {
+    pub sources: Vec<Source>,
+    pub elements: Elements,
+}
+
+/// Relative tolerance below which touching is not overlapping.
+const OVERLAP_RTOL: f64 = 1e-9;
+
+fn obb_overlaps_aabb(frame: &crate::sources::Frame, half: Vec3, c: Vec3, h: Vec3, tol: f64) -> bool {
+    // Separating-axis test (Gottschalk et al. 1996) between the oriented box (frame, half)
+    // and the axis-aligned box (c, h); boxes that only touch (gap > -tol) do not overlap.
+    let r = frame.rot; // columns: box axes
+    let axes_a: [Vec3; 3] = [[r[0][0], r[1][0], r[2][0]], [r[0][1], r[1][1], r[2][1]], [r[0][2], r[1][2], r[2][2]]];
+    let axes_b: [Vec3; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let d = sub(c, frame.center);
+    let mut test_axes: Vec<Vec3> = Vec::with_capacity(15);
+    test_axes.extend_from_slice(&axes_a);
+    test_axes.extend_from_slice(&axes_b);
+    for a in &axes_a {
+        for b in &axes_b {
+            let x = cross(*a, *b);
+            let n = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+            if n > 1e-9 {
+                test_axes.push([x[0] / n, x[1] / n, x[2] / n]);
+            }
+        }
+    }
+    let dot = |a: Vec3, b: Vec3| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    for ax in test_axes {
+        let ra: f64 = (0..3).map(|k| half[k] * dot(axes_a[k], ax).abs()).sum();
+        let rb: f64 = (0..3).map(|k| h[k] * dot(axes_b[k], ax).abs()).sum();
+        if dot(d, ax).abs() >= ra + rb - tol {
+            return false;
+        }
+    }
+    true
+}
+
+fn sphere_overlaps_obb(frame: &crate::sources::Frame, half: Vec3, c: Vec3, radius: f64, tol: f64) -> bool {
+    let q = frame.to_local(c);
+    let mut d2 = 0.0;
+    for k in 0..3 {
+        let e = (q[k].abs() - half[k]).max(0.0);
+        d2 += e * e;
+    }
+    let inside = q.iter().zip(half.iter()).all(|(a, h)| a.abs() <= *h);
+    inside || d2.sqrt() < radius - tol
+}
+
+impl MagneticSystem {
+    pub fn new(sources: Vec<Source>, elements: Elements) -> Result<Self> {
+        let sys = MagneticSystem { sources, elements };
+        sys.validate()?;
+        Ok(sys)
+    }
+
+    /// Checks the whole system before any work: something to compute, no body overlapping a
+    /// solid source or another body. Elements within one body may overlap (moving particles
+    /// do); their interaction stays finite (the kernels are bounded away from edges).
+    pub fn validate(&self) -> Result<()> {
+        if self.sources.is_empty() && self.elements.is_empty() {
+            return Err(FerroxError::invalid("system", "no sources and no bodies", "at least one source or body"));
+        }
+        let el = &self.elements;
+        // bodies vs solid sources
+        for (si, s) in self.sources.iter().enumerate() {
+            let Some((slo, shi)) = s.bounding_box() else { continue };
+            for (b, body) in el.bodies.iter().enumerate() {
+                let (blo, bhi) = el.body_bbox(b);
+                if (0..3).any(|d| blo[d] >= shi[d] || bhi[d] <= slo[d]) {
+                    continue;
+                }
+                for i in body.start..body.end {
+                    let c = el.centers[i];
+                    let h = el.half[i];
+                    let tol = OVERLAP_RTOL * h[0].min(h[1]).min(h[2]);
+                    let hit = match (s, el.shape[i]) {
+                        (Source::Cuboid(m), Shape::Cuboid) => obb_overlaps_aabb(&m.frame, m.half, c, h, tol),
+                        (Source::Conductor(k), Shape::Cuboid) => obb_overlaps_aabb(&k.frame, k.half, c, h, tol),
+                        (Source::Cuboid(m), Shape::Sphere) => sphere_overlaps_obb(&m.frame, m.half, c, h[0], tol),
+                        (Source::Conductor(k), Shape::Sphere) => sphere_overlaps_obb(&k.frame, k.half, c, h[0], tol),
+                        (Source::Sphere(sp), _) => {
+                            let d = sub(c, sp.center);
+                            let dist = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                            match el.shape[i] {
+                                Shape::Sphere => dist < sp.radius + h[0] - tol,
+                                Shape::Cuboid => {
+                                    let mut d2 = 0.0;
+                                    for k in 0..3 {
+                                        let e = (d[k].abs() - h[k]).max(0.0);
+                                        d2 += e * e;
+                                    }
+                                    d2.sqrt() < sp.radius - tol
+                                }
+                            }
+                        }
+                        (Source::Uniform(_), _) => false,
+                    };
+                    if hit {
+                        return Err(FerroxError::invalid(
+                            format!("bodies[{b}] ('{}')", body.name),
+                            format!("element {} at {:?}", i - body.start, c),
+                            format!("must not overlap sources[{si}]; bodies may touch a magnet or coil but not enter it"),
+                        ));
+                    }
+                }
+            }
+        }
+        // bodies vs bodies (sort and sweep along x)
+        let nb = el.bodies.len();
+        for a in 0..nb {
+            for b in a + 1..nb {
+                let (alo, ahi) = el.body_bbox(a);
+                let (blo, bhi) = el.body_bbox(b);
+                if (0..3).any(|d| alo[d] >= bhi[d] || ahi[d] <= blo[d]) {
+                    continue;
+                }
+                let (ba, bb) = (&el.bodies[a], &el.bodies[b]);
+                let mut order: Vec<usize> = (bb.start..bb.end).collect();
+                let lo_x = |i: usize| el.centers[i][0] - el.half[i][0];
+                order.sort_by(|&p, &q| lo_x(p).total_cmp(&lo_x(q)));
+                let max_w = (bb.start..bb.end).map(|i| 2.0 * el.half[i][0]).fold(0.0, f64::max);
+                for i in ba.start..ba.end {
+                    let (ci, hi) = (el.centers[i], el.half[i]);
+                    let start = order.partition_point(|&j| lo_x(j) < ci[0] - hi[0] - max_w);
+                    for &j in &order[start..] {
+                        if lo_x(j) >= ci[0] + hi[0] {
+                            break;
+                        }
+                        let (cj, hj) = (el.centers[j], el.half[j]);
+                        let tol = OVERLAP_RTOL * hi[0].min(hi[1]).min(hi[2]).min(hj[0].min(hj[1]).min(hj[2]));
+                        let hit = match (el.shape[i], el.shape[j]) {
+                            (Shape::Cuboid, Shape::Cuboid) => (0..3).all(|d| (ci[d] - cj[d]).abs() < hi[d] + hj[d] - tol),
+                            (Shape::Sphere, Shape::Sphere) => {
+                                let d = sub(ci, cj);
+                                (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() < hi[0] + hj[0] - tol
+                            }
+                            (Shape::Sphere, Shape::Cuboid) | (Shape::Cuboid, Shape::Sphere) => {
+                                let (cs, r, cb, hb) =
+                                    if el.shape[i] == Shape::Sphere { (ci, hi[0], cj, hj) } else { (cj, hj[0], ci, hi) };
+                                let mut d2 = 0.0;
+                                for k in 0..3 {
+                                    let e = ((cs[k] - cb[k]).abs() - hb[k]).max(0.0);
+                                    d2 += e * e;
+                                }
+                                d2.sqrt() < r - tol
+                            }
+                        };
+                        if hit {
+                            return Err(FerroxError::invalid(
+                                format!("bodies[{b}] ('{}')", bb.name),
+                                format!("element {} at {:?}", j - bb.start, cj),
+                                format!("must not overlap bodies[{a}] ('{}') element {} at {:?}", ba.name, i - ba.start, ci),
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// `H` [A/m] of all sources at `p`.
+    #[inline]
+    pub fn source_h(&self, p: Vec3) -> Vec3 {
+        let mut h = [0.0; 3];
+        for s in &self.sources {
+            let v = s.h(p);
+            h[0] += v[0];
+            h[1] += v[1];
+            h[2] += v[2];
+        }
+        h
+    }
+
+    /// Per-body lattice tensor caches: for a body on a lattice, the demagnetizing tensor of
+    /// one cell at every index offset (translation invariance), computed once.
+    fn lattice_caches(&self) -> Vec<Option<Vec<[f64; 6]>>> {
+        let el = &self.elements;
+        el.bodies
+            .iter()
+            .map(|b| {
+                let lat = b.lattice?;
+                let [nx, ny, nz] = lat.dims;
+                let (sx, sy, sz) = (2 * nx - 1, 2 * ny - 1, 2 * nz - 1);
+                let half = el.half[b.start];
+                let table: Vec<[f64; 6]> = (0..sx * sy * sz)
+                    .into_par_iter()
+                    .map(|idx| {
+                        let di = (idx % sx) as f64 - (nx - 1) as f64;
+                        let dj = ((idx / sx) % sy) as f64 - (ny - 1) as f64;
+                        let dk = (idx / (sx * sy)) as f64 - (nz - 1) as f64;
+                        cuboid::demag_tensor([di * lat.spacing[0], dj * lat.spacing[1], dk * lat.spacing[2]], half)
+                    })
+                    .collect();
+                Some(table)
+            })
+            .collect()
+    }
+
+    /// The dense interaction matrix, row-major, `3n x 3n`.
+    pub fn assemble_dense(&self) -> Vec<f64> {
+        let el = &self.elements;
+        let n = el.len();
+        let dim = 3 * n;
+        let caches = self.lattice_caches();
+        let mut a = vec![0.0f64; dim * dim];
+        a.par_chunks_mut(3 * dim).enumerate().for_each(|(i, rows)| {
+            let xi = el.centers[i];
+            let chi = el.chi[i];
+            let bi = el.body_of[i];
+            let lat_i = el.bodies[bi].lattice.map(|l| (l, el.bodies[bi].start));
+            let coords = |e: usize, start: usize, dims: [usize; 3]| {
+                let l = e - start;
+                (l % dims[0], (l / dims[0]) % dims[1], l / (dims[0] * dims[1]))
+            };
+            for j in 0..n {
+                let t = match (lat_i, el.body_of[j] == bi) {
+                    (Some((lat, start)), true) => {
+                        let (ii, ij, ik) = coords(i, start, lat.dims);
+                        let (ji, jj, jk) = coords(j, start, lat.dims);
+                        let [nx, ny, _] = lat.dims;
+                        let (sx, sy) = (2 * nx - 1, 2 * ny - 1);
+                        let ox = ii + nx - 1 - ji;
+                        let oy = ij + ny - 1 - jj;
+                        let oz = ik + lat.dims[2] - 1 - jk;
+                        caches[bi].as_ref().unwrap()[ox + sx * (oy + sy * oz)]
+                    }
+                    _ => el.tensor(j, xi),
+                };
+                let m = [[t[0], t[3], t[4]], [t[3], t[1], t[5]], [t[4], t[5], t[2]]];
+                for r in 0..3 {
+                    let row = &mut rows[r * dim + 3 * j..r * dim + 3 * j + 3];
+                    for c in 0..3 {
+                        row[c] = chi * m[r][c] + if i == j && r == c { 1.0 } else { 0.0 };
+                    }
+                }
+            }
+        });
+        a
+    }
+
+    /// Right-hand side `chi_i H_src(x_i)`.
+    pub fn rhs(&self) -> Vec<f64> {
+        let el = &self.elements;
+        let mut b = vec![0.0; 3 * el.len()];
+        b.par_chunks_mut(3).enumerate().for_each(|(i, bi)| {
+            let h = self.source_h(el.centers[i]);
+            for d in 0..3 {
+                bi[d] = el.chi[i] * h[d];
+            }
+        });
+        b
+    }
+
+    /// Solves for the element magnetizations.
+    pub fn solve(&self, opts: &SolveOptions) -> Result<Solution<'_>> {
+        self.validate()?;
+        let n = self.elements.len();
+        let dim = 3 * n;
+        let method = match opts.method {
+            Method::Auto if dim <= AUTO_LU_MAX_UNKNOWNS => Method::DenseLu,
+            Method::Auto => Method::DenseGmres,
+            m => m,
+        };
+        if n == 0 {
+            let report = SolveReport { method, unknowns: 0, iterations: 0, relative_residual: 0.0, assembly_seconds: 0.0, solve_seconds: 0.0 };
+            return Ok(Solution { system: self, m: vec![], report });
+        }
+        let t0 = std::time::Instant::now();
+        let a = self.assemble_dense();
+        let b = self.rhs();
+        let assembly_seconds = t0.elapsed().as_secs_f64();
+        let t1 = std::time::Instant::now();
+        let (x, iterations, rel) = match method {
+            Method::DenseLu => {
+                let x = dense_lu_solve(&a, &b, dim)?;
+                let rel = relative_residual(&a, &x, &b, dim);
+                (x, 1, rel)
+            }
+            Method::DenseGmres => {
+                let op = DenseOp { a: &a, dim };
+                let pre = BlockJacobi::new(&a, dim)?;
+                let mut x = vec![0.0; dim];
+                let rep = gmres(&op, &pre, &b, &mut x, &opts.gmres)?;
+                (x, rep.iterations, rep.relative_residual)
+            }
+            Method::Auto => unreachable!(),
+        };
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(FerroxError::Numerical { context: "magnetic solve".into(), detail: "non-finite magnetization".into() });
+        }
+        let solve_seconds = t1.elapsed().as_secs_f64();
+        let m = x.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+        Ok(Solution {
+            system: self,
+            m,
+            report: SolveReport { method, unknowns: dim, iterations, relative_residual: rel, assembly_seconds, solve_seconds },
+        })
+    }
+
+    /// `H` [A/m] and optionally `dH/dx` at `p` from the sources and the elements with
+    /// magnetizations `m`, leaving out the elements of body `exclude`.
+    #[inline]
+    pub fn field_at(&self, m: &[Vec3], p: Vec3, exclude: Option<usize>, with_gradient: bool) -> (Vec3, Mat3) {
+        let el = &self.elements;
+        let mut h = self.source_h(p);
+        let mut g = [[0.0; 3]; 3];
+        if with_gradient {
+            for s in &self.sources {
+                let gs = s.gradient(p);
+                for i in 0..3 {
+                    for k in 0..3 {
+                        g[i][k] += gs[i][k];
+                    }
+                }
+            }
+        }
+        let (skip_lo, skip_hi) = match exclude {
+            Some(b) => (el.bodies[b].start, el.bodies[b].end),
+            None => (0, 0),
+        };
+        for j in 0..el.len() {
+            if j >= skip_lo && j < skip_hi {
+                continue;
+            }
+            let mj = m[j];
+            if mj == [0.0; 3] {
+                continue;
+            }
+            let t = el.tensor(j, p);
+            let hj = sym_matvec(&t, mj);
+            h[0] -= hj[0];
+            h[1] -= hj[1];
+            h[2] -= hj[2];
+            if with_gradient {
+                let t3 = el.third(j, p);
+                let gj = sym3_contract(&t3, mj);
+                for i in 0..3 {
+                    for k in 0..3 {
+                        g[i][k] += gj[i][k] / (4.0 * PI);
+                    }
+                }
+            }
+        }
+        (h, g)
+    }
+
+    /// Total magnetization `M` [A/m] present at `p` (sources and elements), with boundary
+    /// weights (1/2 on faces), for `B = mu0 (H + M)`.
+    #[inline]
+    pub fn magnetization_at(&self, m: &[Vec3], p: Vec3) -> Vec3 {
+        let mut out = [0.0; 3];
+        for s in &self.sources {
+            let v = s.magnetization_at(p);
+            out[0] += v[0];
+            out[1] += v[1];
+            out[2] += v[2];
+        }
+        let el = &self.elements;
+        for j in 0..el.len() {
+            let w = el.inside_weight(j, p);
+            if w > 0.0 {
+                out[0] += w * m[j][0];
+                out[1] += w * m[j][1];
+                out[2] += w * m[j][2];
+            }
+        }
+        out
+    }
+}
+
+fn dense_lu_solve(a: &[f64], b: &[f64], dim: usize) -> Result<Vec<f64>> {
+    use faer::prelude::*;
+    let mat = faer::Mat::<f64>::from_fn(dim, dim, |i, j| a[i * dim + j]);
+    let rhs = faer::Mat::<f64>::from_fn(dim, 1, |i, _| b[i]);
+    let lu = mat.partial_piv_lu();
+    let x = lu.solve(&rhs);
+    Ok((0..dim).map(|i| x[(i, 0)]).collect())
+}
+
+fn relative_residual(a: &[f64], x: &[f64], b: &[f64], dim: usize) -> f64 {
+    let op = DenseOp { a, dim };
+    let mut r = vec![0.0; dim];
+    op.apply(x, &mut r);
+    let num: f64 = r.iter().zip(b).map(|(ri, bi)| (ri - bi) * (ri - bi)).sum::<f64>().sqrt();
+    let den: f64 = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if den == 0.0 {
+        num
+    } else {
+        num / den
+    }
+}
+
+struct DenseOp<'a> {
+    a: &'a [f64],
+    dim: usize,
+}
+
+impl LinearOperator for DenseOp<'_> {
+    fn dim(&self) -> usize {
+        self.dim
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        let dim = self.dim;
+        y.par_chunks_mut(8).enumerate().for_each(|(c, ys)| {
+            for (r, yr) in ys.iter_mut().enumerate() {
+                let row = &self.a[(c * 8 + r) * dim..(c * 8 + r + 1) * dim];
+                // four accumulators so the compiler can vectorize the reduction
+                let mut acc = [0.0f64; 4];
+                let chunks = row.chunks_exact(4).zip(x.chunks_exact(4));
+                for (ra, xa) in chunks {
+                    acc[0] += ra[0] * xa[0];
+                    acc[1] += ra[1] * xa[1];
+                    acc[2] += ra[2] * xa[2];
+                    acc[3] += ra[3] * xa[3];
+                }
+                let mut s = acc[0] + acc[1] + acc[2] + acc[3];
+                for k in (dim / 4) * 4..dim {
+                    s += row[k] * x[k];
+                }
+                *yr = s;
+            }
+        });
+    }
+}
+
+/// Inverse of each 3x3 diagonal block (an element's self-interaction `I + chi N_ii`).
+struct BlockJacobi {
+    inv: Vec<Mat3>,
+}
+
+impl BlockJacobi {
+    fn new(a: &[f64], dim: usize) -> Result<Self> {
+        let n = dim / 3;
+        let inv = (0..n)
+            .map(|i| {
+                let mut blk = [[0.0; 3]; 3];
+                for r in 0..3 {
+                    for c in 0..3 {
+                        blk[r][c] = a[(3 * i + r) * dim + 3 * i + c];
+                    }
+                }
+                inverse(&blk).ok_or_else(|| FerroxError::Numerical {
+                    context: "block-Jacobi preconditioner".into(),
+                    detail: format!("singular self-interaction block of element {i}"),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(BlockJacobi { inv })
+    }
+}
+
+impl Preconditioner for BlockJacobi {
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        z.par_chunks_mut(3).zip(r.par_chunks(3)).zip(self.inv.par_iter()).for_each(|((zi, ri), m)| {
+            for a in 0..3 {
+                zi[a] = m[a][0] * ri[0] + m[a][1] * ri[1] + m[a][2] * ri[2];
+            }
+        });
+    }
+}
+
+/// The solved system: element magnetizations plus everything needed to evaluate fields.
+pub struct Solution<'a> {
+    pub system: &'a MagneticSystem,
+    /// Magnetization of each element [A/m].
+    pub m: Vec<Vec3>,
+    pub report: SolveReport,
+}
+
+/// Net force [N] and torque [N m] on a body.
+#[derive(Debug, Clone, Copy)]
+pub struct Wrench {
+    pub force: Vec3,
+    pub torque: Vec3,
+}
+
+impl<'a> Solution<'a> {
+    pub fn from_magnetization(system: &'a MagneticSystem, m: Vec<Vec3>) -> Self {
+        let report = SolveReport { method: Method::Auto, unknowns: 3 * m.len(), iterations: 0, relative_residual: f64::NAN, assembly_seconds: 0.0, solve_seconds: 0.0 };
+        Solution { system, m, report }
+    }
+
+    /// `H` [A/m] at points.
+    pub fn h(&self, points: &[Vec3]) -> Vec<Vec3> {
+        points.par_iter().map(|&p| self.system.field_at(&self.m, p, None, false).0).collect()
+    }
+
+    /// `B = mu0 (H + M)` [T] at points.
+    pub fn b(&self, points: &[Vec3]) -> Vec<Vec3> {
+        points
+            .par_iter()
+            .map(|&p| {
+                let h = self.system.field_at(&self.m, p, None, false).0;
+                let m = self.system.magnetization_at(&self.m, p);
+                [MU0 * (h[0] + m[0]), MU0 * (h[1] + m[1]), MU0 * (h[2] + m[2])]
+            })
+            .collect()
+    }
+
+    /// `dH_i/dx_k` [A/m^2] at points.
+    pub fn gradient(&self, points: &[Vec3]) -> Vec<Mat3> {
+        points.par_iter().map(|&p| self.system.field_at(&self.m, p, None, true).1).collect()
+    }
+
+    /// Force and torque on each element of `body` from the field of everything outside the
+    /// body (Kelvin force of a uniformly magnetized element, evaluated at its centre:
+    /// `F_i = mu0 V_i (M_i . grad) H_ext(x_i)`, `tau_i = (x_i - about) x F_i + mu0 V_i M_i x H_ext`).
+    /// The forces between elements of one body are internal and cancel in the total.
+    pub fn element_wrenches(&self, body: usize, about: Vec3) -> Vec<Wrench> {
+        let el = &self.system.elements;
+        let b = &el.bodies[body];
+        (b.start..b.end)
+            .into_par_iter()
+            .map(|i| {
+                let x = el.centers[i];
+                let (h, g) = self.system.field_at(&self.m, x, Some(body), true);
+                let m = self.m[i];
+                let c = MU0 * el.volume(i);
+                let f = [
+                    c * (g[0][0] * m[0] + g[0][1] * m[1] + g[0][2] * m[2]),
+                    c * (g[1][0] * m[0] + g[1][1] * m[1] + g[1][2] * m[2]),
+                    c * (g[2][0] * m[0] + g[2][1] * m[1] + g[2][2] * m[2]),
+                ];
+                let arm = sub(x, about);
+                let t1 = cross(arm, f);
+                let t2 = cross(m, h);
+                Wrench { force: f, torque: [t1[0] + c * t2[0], t1[1] + c * t2[1], t1[2] + c * t2[2]] }
+            })
+            .collect()
+    }
+
+    /// Net force and torque on a body.
+    pub fn body_wrench(&self, body: usize, about: Vec3) -> Wrench {
+        let w = self.element_wrenches(body, about);
+        let mut f = [0.0; 3];
+        let mut t = [0.0; 3];
+        for e in &w {
+            for d in 0..3 {
+                f[d] += e.force[d];
+                t[d] += e.torque[d];
+            }
+        }
+        Wrench { force: f, torque: t }
+    }
+}

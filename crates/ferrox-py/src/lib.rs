@@ -1,0 +1,336 @@
+//! PyO3 bindings: argument conversion and calls into the physics crates, nothing else.
+//! Long calls release the GIL; core errors map to `ValueError` (bad input) or
+//! `ferrox.SolverError` (a solve that failed).
+
+use ferrox_core::FerroxError;
+use ferrox_magnetics as mag;
+use numpy::ndarray::{Array2, Array3};
+use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyException, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+create_exception!(_core, SolverError, PyException, "A solver failed (did not converge, or a numerical failure).");
+
+fn to_py(e: FerroxError) -> PyErr {
+    match e {
+        FerroxError::InvalidInput { .. } => PyValueError::new_err(e.to_string()),
+        _ => SolverError::new_err(e.to_string()),
+    }
+}
+
+fn rows3(name: &str, a: &PyReadonlyArray2<f64>) -> PyResult<Vec<[f64; 3]>> {
+    let v = a.as_array();
+    if v.ncols() != 3 {
+        return Err(PyValueError::new_err(format!("invalid {name}: shape {:?}, expected (n, 3)", v.shape())));
+    }
+    Ok(v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect())
+}
+
+fn vec3(name: &str, a: &PyReadonlyArray1<f64>) -> PyResult<[f64; 3]> {
+    let v = a.as_array();
+    if v.len() != 3 {
+        return Err(PyValueError::new_err(format!("invalid {name}: length {}, expected 3", v.len())));
+    }
+    Ok([v[0], v[1], v[2]])
+}
+
+fn mat3(name: &str, a: Option<PyReadonlyArray2<f64>>) -> PyResult<Option<[[f64; 3]; 3]>> {
+    match a {
+        None => Ok(None),
+        Some(a) => {
+            let v = a.as_array();
+            if v.shape() != [3, 3] {
+                return Err(PyValueError::new_err(format!("invalid {name}: shape {:?}, expected (3, 3)", v.shape())));
+            }
+            Ok(Some([[v[[0, 0]], v[[0, 1]], v[[0, 2]]], [v[[1, 0]], v[[1, 1]], v[[1, 2]]], [v[[2, 0]], v[[2, 1]], v[[2, 2]]]]))
+        }
+    }
+}
+
+fn out3<'py>(py: Python<'py>, v: Vec<[f64; 3]>) -> Bound<'py, PyArray2<f64>> {
+    let n = v.len();
+    let flat: Vec<f64> = v.into_iter().flatten().collect();
+    Array2::from_shape_vec((n, 3), flat).expect("shape").into_pyarray(py)
+}
+
+fn out_cols<'py, const K: usize>(py: Python<'py>, v: Vec<[f64; K]>) -> Bound<'py, PyArray2<f64>> {
+    let n = v.len();
+    let flat: Vec<f64> = v.into_iter().flatten().collect();
+    Array2::from_shape_vec((n, K), flat).expect("shape").into_pyarray(py)
+}
+
+fn out33<'py>(py: Python<'py>, v: Vec<[[f64; 3]; 3]>) -> Bound<'py, PyArray3<f64>> {
+    let n = v.len();
+    let flat: Vec<f64> = v.into_iter().flatten().flatten().collect();
+    Array3::from_shape_vec((n, 3, 3), flat).expect("shape").into_pyarray(py)
+}
+
+/// Demagnetizing tensor of a cuboid with half-sizes `half` [m] centred at the origin, at
+/// `points` (n, 3) [m]; returns (n, 6) as xx, yy, zz, xy, xz, yz (H = -N M).
+#[pyfunction]
+fn cuboid_demag_tensor<'py>(py: Python<'py>, points: PyReadonlyArray2<f64>, half: PyReadonlyArray1<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let p = rows3("points", &points)?;
+    let h = vec3("half", &half)?;
+    ferrox_core::error::check_positive3("half", h).map_err(to_py)?;
+    use rayon::prelude::*;
+    let out: Vec<[f64; 6]> = py.allow_threads(|| p.par_iter().map(|&q| mag::kernels::cuboid::demag_tensor(q, h)).collect());
+    Ok(out_cols(py, out))
+}
+
+/// Third derivatives of the cuboid potential function (n, 10); see the Rust docs.
+#[pyfunction]
+fn cuboid_third_derivatives<'py>(py: Python<'py>, points: PyReadonlyArray2<f64>, half: PyReadonlyArray1<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let p = rows3("points", &points)?;
+    let h = vec3("half", &half)?;
+    ferrox_core::error::check_positive3("half", h).map_err(to_py)?;
+    use rayon::prelude::*;
+    let out: Vec<[f64; 10]> = py.allow_threads(|| p.par_iter().map(|&q| mag::kernels::cuboid::psi_third_derivatives(q, h)).collect());
+    Ok(out_cols(py, out))
+}
+
+/// Box conductors of a rectangular coil: returns (centers, sizes, rotations, current densities).
+#[pyfunction]
+#[pyo3(signature = (center, inner, width, height, current, rotation=None))]
+#[allow(clippy::type_complexity)]
+fn rectangular_coil_boxes<'py>(
+    py: Python<'py>,
+    center: PyReadonlyArray1<f64>,
+    inner: (f64, f64),
+    width: f64,
+    height: f64,
+    current: f64,
+    rotation: Option<PyReadonlyArray2<f64>>,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray3<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let c = vec3("center", &center)?;
+    let r = mat3("rotation", rotation)?;
+    let boxes = mag::sources::rectangular_coil(c, [inner.0, inner.1], width, height, current, r).map_err(to_py)?;
+    Ok(boxes_out(py, &boxes))
+}
+
+/// Box conductors of a circular coil as a polygon of `segments` boxes.
+#[pyfunction]
+#[pyo3(signature = (center, radius, width, height, current, segments, rotation=None))]
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
+fn circular_coil_boxes<'py>(
+    py: Python<'py>,
+    center: PyReadonlyArray1<f64>,
+    radius: f64,
+    width: f64,
+    height: f64,
+    current: f64,
+    segments: usize,
+    rotation: Option<PyReadonlyArray2<f64>>,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray3<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let c = vec3("center", &center)?;
+    let r = mat3("rotation", rotation)?;
+    let boxes = mag::sources::circular_coil(c, radius, width, height, current, segments, r).map_err(to_py)?;
+    Ok(boxes_out(py, &boxes))
+}
+
+#[allow(clippy::type_complexity)]
+fn boxes_out<'py>(
+    py: Python<'py>,
+    boxes: &[mag::BoxConductor],
+) -> (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray3<f64>>, Bound<'py, PyArray2<f64>>) {
+    let centers = boxes.iter().map(|b| b.frame.center).collect();
+    let sizes = boxes.iter().map(|b| [2.0 * b.half[0], 2.0 * b.half[1], 2.0 * b.half[2]]).collect();
+    let rots = boxes.iter().map(|b| b.frame.rot).collect();
+    let js = boxes.iter().map(|b| b.frame.vec_to_global(b.j_local)).collect();
+    (out3(py, centers), out3(py, sizes), out33(py, rots), out3(py, js))
+}
+
+/// A magnetic system under construction, then solved. Python's `ferrox.MagneticSystem`
+/// drives it; magnetizations cross as M [A/m].
+#[pyclass(module = "ferrox._core")]
+struct System {
+    sources: Vec<mag::Source>,
+    elements: mag::Elements,
+    m: Option<Vec<[f64; 3]>>,
+}
+
+impl System {
+    fn system(&self) -> mag::MagneticSystem {
+        mag::MagneticSystem { sources: self.sources.clone(), elements: self.elements.clone() }
+    }
+    fn solved(&self) -> PyResult<&Vec<[f64; 3]>> {
+        self.m.as_ref().ok_or_else(|| PyValueError::new_err("the system has not been solved yet: call solve() first"))
+    }
+}
+
+#[pymethods]
+impl System {
+    #[new]
+    fn new() -> Self {
+        System { sources: vec![], elements: mag::Elements::default(), m: None }
+    }
+
+    #[pyo3(signature = (center, size, polarization, rotation=None))]
+    fn add_cuboid_magnet(&mut self, center: PyReadonlyArray1<f64>, size: PyReadonlyArray1<f64>, polarization: PyReadonlyArray1<f64>, rotation: Option<PyReadonlyArray2<f64>>) -> PyResult<()> {
+        let m = mag::CuboidMagnet::new(vec3("center", &center)?, vec3("size", &size)?, vec3("polarization", &polarization)?, mat3("rotation", rotation)?)
+            .map_err(to_py)?;
+        self.sources.push(mag::Source::Cuboid(m));
+        self.m = None;
+        Ok(())
+    }
+
+    fn add_sphere_magnet(&mut self, center: PyReadonlyArray1<f64>, radius: f64, polarization: PyReadonlyArray1<f64>) -> PyResult<()> {
+        let m = mag::SphereMagnet::new(vec3("center", &center)?, radius, vec3("polarization", &polarization)?).map_err(to_py)?;
+        self.sources.push(mag::Source::Sphere(m));
+        self.m = None;
+        Ok(())
+    }
+
+    #[pyo3(signature = (center, size, current_density, rotation=None))]
+    fn add_box_conductor(&mut self, center: PyReadonlyArray1<f64>, size: PyReadonlyArray1<f64>, current_density: PyReadonlyArray1<f64>, rotation: Option<PyReadonlyArray2<f64>>) -> PyResult<()> {
+        let c = mag::BoxConductor::new(vec3("center", &center)?, vec3("size", &size)?, vec3("current_density", &current_density)?, mat3("rotation", rotation)?)
+            .map_err(to_py)?;
+        self.sources.push(mag::Source::Conductor(c));
+        self.m = None;
+        Ok(())
+    }
+
+    fn add_uniform_field(&mut self, h: PyReadonlyArray1<f64>) -> PyResult<()> {
+        let h = vec3("applied_H", &h)?;
+        ferrox_core::error::check_finite3("applied_H", h).map_err(to_py)?;
+        self.sources.push(mag::Source::Uniform(h));
+        self.m = None;
+        Ok(())
+    }
+
+    fn add_block(&mut self, name: &str, center: PyReadonlyArray1<f64>, size: PyReadonlyArray1<f64>, chi: f64, cells: (usize, usize, usize)) -> PyResult<usize> {
+        self.m = None;
+        self.elements.add_block(name, vec3("center", &center)?, vec3("size", &size)?, chi, [cells.0, cells.1, cells.2]).map_err(to_py)
+    }
+
+    /// `shape` is "cuboid" (sizes = edge lengths) or "sphere" (sizes = diameter, three equal).
+    fn add_element_set(&mut self, name: &str, centers: PyReadonlyArray2<f64>, sizes: PyReadonlyArray2<f64>, chi: PyReadonlyArray1<f64>, shape: &str) -> PyResult<usize> {
+        let shape = match shape {
+            "cuboid" => mag::Shape::Cuboid,
+            "sphere" => mag::Shape::Sphere,
+            other => return Err(PyValueError::new_err(format!("invalid shape = {other:?}: allowed 'cuboid' or 'sphere'"))),
+        };
+        let c = rows3("centers", &centers)?;
+        let s = rows3("sizes", &sizes)?;
+        let chi: Vec<f64> = chi.as_array().to_vec();
+        self.m = None;
+        self.elements.add_set(name, &c, &s, &chi, shape).map_err(to_py)
+    }
+
+    fn validate(&self, py: Python<'_>) -> PyResult<()> {
+        let sys = self.system();
+        py.allow_threads(|| sys.validate()).map_err(to_py)
+    }
+
+    #[getter]
+    fn n_elements(&self) -> usize {
+        self.elements.len()
+    }
+
+    /// (start, end) element range of each body.
+    #[getter]
+    fn body_ranges(&self) -> Vec<(usize, usize)> {
+        self.elements.bodies.iter().map(|b| (b.start, b.end)).collect()
+    }
+
+    #[getter]
+    fn element_centers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.elements.centers.clone())
+    }
+
+    #[getter]
+    fn element_sizes<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.elements.half.iter().map(|h| [2.0 * h[0], 2.0 * h[1], 2.0 * h[2]]).collect())
+    }
+
+    /// Solves; returns a report dict. `method`: "auto", "dense-lu" or "dense-gmres".
+    #[pyo3(signature = (method="auto", tolerance=1e-10, restart=80, max_iterations=3000))]
+    fn solve<'py>(&mut self, py: Python<'py>, method: &str, tolerance: f64, restart: usize, max_iterations: usize) -> PyResult<Bound<'py, PyDict>> {
+        let method = match method {
+            "auto" => mag::Method::Auto,
+            "dense-lu" | "lu" => mag::Method::DenseLu,
+            "dense-gmres" | "gmres" => mag::Method::DenseGmres,
+            other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense-lu', 'dense-gmres'"))),
+        };
+        let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations } };
+        opts.gmres.validate().map_err(to_py)?;
+        let sys = self.system();
+        let (m, report) = py.allow_threads(|| sys.solve(&opts).map(|s| (s.m, s.report))).map_err(to_py)?;
+        self.m = Some(m);
+        let d = PyDict::new(py);
+        d.set_item("method", format!("{:?}", report.method))?;
+        d.set_item("unknowns", report.unknowns)?;
+        d.set_item("iterations", report.iterations)?;
+        d.set_item("relative_residual", report.relative_residual)?;
+        d.set_item("assembly_seconds", report.assembly_seconds)?;
+        d.set_item("solve_seconds", report.solve_seconds)?;
+        Ok(d)
+    }
+
+    /// Sets element magnetizations M [A/m] directly (n, 3), e.g. from a checkpoint.
+    fn set_magnetization(&mut self, m: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let m = rows3("magnetization", &m)?;
+        if m.len() != self.elements.len() {
+            return Err(PyValueError::new_err(format!("invalid magnetization: {} rows, expected {}", m.len(), self.elements.len())));
+        }
+        self.m = Some(m);
+        Ok(())
+    }
+
+    /// M [A/m] of all elements (n, 3).
+    fn magnetization<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        Ok(out3(py, self.solved()?.clone()))
+    }
+
+    /// H [A/m] at points (n, 3).
+    fn h<'py>(&self, py: Python<'py>, points: PyReadonlyArray2<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let p = rows3("points", &points)?;
+        let sys = self.system();
+        let m = self.m.clone().unwrap_or_else(|| vec![[0.0; 3]; sys.elements.len()]);
+        let out = py.allow_threads(|| mag::Solution::from_magnetization(&sys, m).h(&p));
+        Ok(out3(py, out))
+    }
+
+    /// B [T] at points (n, 3).
+    fn b<'py>(&self, py: Python<'py>, points: PyReadonlyArray2<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let p = rows3("points", &points)?;
+        let sys = self.system();
+        let m = self.m.clone().unwrap_or_else(|| vec![[0.0; 3]; sys.elements.len()]);
+        let out = py.allow_threads(|| mag::Solution::from_magnetization(&sys, m).b(&p));
+        Ok(out3(py, out))
+    }
+
+    /// dH_i/dx_k [A/m^2] at points (n, 3, 3).
+    fn gradient<'py>(&self, py: Python<'py>, points: PyReadonlyArray2<f64>) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        let p = rows3("points", &points)?;
+        let sys = self.system();
+        let m = self.m.clone().unwrap_or_else(|| vec![[0.0; 3]; sys.elements.len()]);
+        let out = py.allow_threads(|| mag::Solution::from_magnetization(&sys, m).gradient(&p));
+        Ok(out33(py, out))
+    }
+
+    /// Per-element (force (n,3) [N], torque (n,3) [N m]) of body `body` about `about`.
+    fn element_wrenches<'py>(&self, py: Python<'py>, body: usize, about: PyReadonlyArray1<f64>) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+        if body >= self.elements.bodies.len() {
+            return Err(PyValueError::new_err(format!("invalid body = {body}: {} bodies", self.elements.bodies.len())));
+        }
+        let a = vec3("about", &about)?;
+        let sys = self.system();
+        let m = self.solved()?.clone();
+        let w = py.allow_threads(|| mag::Solution::from_magnetization(&sys, m).element_wrenches(body, a));
+        Ok((out3(py, w.iter().map(|e| e.force).collect()), out3(py, w.iter().map(|e| e.torque).collect())))
+    }
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(cuboid_demag_tensor, m)?)?;
+    m.add_function(wrap_pyfunction!(cuboid_third_derivatives, m)?)?;
+    m.add_function(wrap_pyfunction!(rectangular_coil_boxes, m)?)?;
+    m.add_function(wrap_pyfunction!(circular_coil_boxes, m)?)?;
+    m.add_class::<System>()?;
+    m.add("SolverError", m.py().get_type::<SolverError>())?;
+    m.add("MU0", mag::MU0)?;
+    Ok(())
+}

@@ -1,0 +1,31 @@
+"""ferrox: mesh-free simulation of magnetic fluids and magnetic powders.
+
+Magnetostatics by the method of moments (every particle is a magnetized volume element).
+SI units; magnetic quantities are named: ``polarization`` J [T], ``magnetization`` M [A/m].
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from .magnetics import (
+    MU0,
+    BoxConductor,
+    CircularCoil,
+    CuboidMagnet,
+    ElementSet,
+    MagneticSolution,
+    MagneticSystem,
+    RectangularCoil,
+    SoftBlock,
+    SolverError,
+    SphereMagnet,
+)
+
+try:
+    __version__ = version("ferrox")
+except PackageNotFoundError:  # running from a source tree
+    __version__ = "0.0.0"
+
+__all__ = [
+    "MU0", "BoxConductor", "CircularCoil", "CuboidMagnet", "ElementSet", "MagneticSolution",
+    "MagneticSystem", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__",
+]

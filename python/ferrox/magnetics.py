@@ -1,0 +1,332 @@
+"""Magnetostatics by the method of moments: sources, magnetizable bodies, the system and its
+solution.
+
+Units are SI throughout. Magnetic quantities are named by what they are:
+``polarization`` J [T] (= mu0 M), ``magnetization`` M [A/m], ``H`` [A/m], ``B`` [T].
+Every magnetizable element is a uniformly magnetized cuboid (or sphere) with linear isotropic
+susceptibility chi, ``M = chi H``; the interaction is collocated at element centres with the
+self term included (see docs/theory.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from . import _core
+from ._validate import points as _points
+from ._validate import rotation as _rotation
+from ._validate import scalar as _scalar
+from ._validate import vec3 as _vec3
+
+MU0: float = float(_core.MU0)
+SolverError = _core.SolverError
+
+__all__ = [
+    "MU0", "SolverError", "CuboidMagnet", "SphereMagnet", "BoxConductor", "RectangularCoil",
+    "CircularCoil", "SoftBlock", "ElementSet", "MagneticSystem", "MagneticSolution",
+]
+
+
+class CuboidMagnet:
+    """A permanent cuboid magnet of fixed polarization (linear magnet, recoil permeability 1).
+
+    Give exactly one of:
+      - ``polarization``: J vector [T] (global axes);
+      - ``remanence`` B_r [T] with a unit ``direction``;
+      - ``coercivity`` H_c [A/m] with a unit ``direction`` (B_r = mu0 H_c, the thesis's
+        convention: 795775 A/m <-> 1 T).
+
+    ``center`` [m], ``size`` full edge lengths [m], optional ``rotation`` (3x3, local->global).
+    """
+
+    def __init__(self, center, size, polarization=None, *, remanence=None, coercivity=None,
+                 direction=None, rotation=None, name: str | None = None):
+        self.center = _vec3("center", center)
+        self.size = _vec3("size", size, positive=True)
+        self.rotation = _rotation("rotation", rotation)
+        given = [x is not None for x in (polarization, remanence, coercivity)]
+        if sum(given) != 1:
+            raise ValueError("CuboidMagnet: give exactly one of polarization (T), remanence (T) "
+                             "with direction, or coercivity (A/m) with direction")
+        if polarization is not None:
+            self.polarization = _vec3("polarization", polarization)
+        else:
+            d = _vec3("direction", direction)
+            nd = np.linalg.norm(d)
+            if nd == 0:
+                raise ValueError(f"invalid direction = {direction!r}: must be non-zero")
+            d = d / nd
+            if remanence is not None:
+                br = _scalar("remanence", remanence)
+            else:
+                br = MU0 * _scalar("coercivity", coercivity)
+            self.polarization = br * d
+        self.name = name or "magnet"
+
+    def _add(self, core):
+        core.add_cuboid_magnet(self.center, self.size, self.polarization, self.rotation)
+
+    def corners(self) -> np.ndarray:
+        s = np.array([[i, j, k] for i in (-0.5, 0.5) for j in (-0.5, 0.5) for k in (-0.5, 0.5)])
+        loc = s * self.size
+        r = np.eye(3) if self.rotation is None else self.rotation
+        return self.center + loc @ r.T
+
+
+class SphereMagnet:
+    """A uniformly magnetized permanent sphere: ``center`` [m], ``radius`` [m],
+    ``polarization`` J [T]."""
+
+    def __init__(self, center, radius, polarization, name: str | None = None):
+        self.center = _vec3("center", center)
+        self.radius = _scalar("radius", radius, lo=0.0, lo_open=True)
+        self.polarization = _vec3("polarization", polarization)
+        self.name = name or "sphere magnet"
+
+    def _add(self, core):
+        core.add_sphere_magnet(self.center, self.radius, self.polarization)
+
+
+class BoxConductor:
+    """A rectangular box carrying uniform ``current_density`` [A/m^2] (global axes)."""
+
+    def __init__(self, center, size, current_density, rotation=None, name: str | None = None):
+        self.center = _vec3("center", center)
+        self.size = _vec3("size", size, positive=True)
+        self.current_density = _vec3("current_density", current_density)
+        self.rotation = _rotation("rotation", rotation)
+        self.name = name or "conductor"
+
+    def _add(self, core):
+        core.add_box_conductor(self.center, self.size, self.current_density, self.rotation)
+
+
+class _Coil:
+    boxes: list[BoxConductor]
+
+    def _add(self, core):
+        for b in self.boxes:
+            b._add(core)
+
+
+class RectangularCoil(_Coil):
+    """A rectangular coil of box conductors in the local z = 0 plane: inner opening
+    ``inner = (lx, ly)`` [m], conductor ``width`` (in-plane) and ``height`` (axial) [m],
+    ``current`` [A] total (ampere-turns), counter-clockwise about the local +z axis."""
+
+    def __init__(self, center, inner, width, height, current, rotation=None, name: str | None = None):
+        c = _vec3("center", center)
+        inner = tuple(float(v) for v in inner)
+        rot = _rotation("rotation", rotation)
+        cs, ss, rs, js = _core.rectangular_coil_boxes(c, inner, float(width), float(height), float(current), rot)
+        self.boxes = [BoxConductor(cs[i], ss[i], js[i], rs[i]) for i in range(len(cs))]
+        self.name = name or "rectangular coil"
+
+
+class CircularCoil(_Coil):
+    """A round coil approximated by ``segments`` straight box conductors: mean ``radius``,
+    radial ``width``, axial ``height`` [m], ``current`` [A] total, about the local +z axis."""
+
+    def __init__(self, center, radius, width, height, current, segments: int = 72, rotation=None,
+                 name: str | None = None):
+        c = _vec3("center", center)
+        rot = _rotation("rotation", rotation)
+        cs, ss, rs, js = _core.circular_coil_boxes(c, float(radius), float(width), float(height),
+                                                   float(current), int(segments), rot)
+        self.boxes = [BoxConductor(cs[i], ss[i], js[i], rs[i]) for i in range(len(cs))]
+        self.name = name or "circular coil"
+
+
+class SoftBlock:
+    """A cuboid of linear soft material (susceptibility ``chi``, mu_r = 1 + chi) split into
+    ``cells = (nx, ny, nz)`` equal cells."""
+
+    def __init__(self, center, size, chi, cells=(1, 1, 1), name: str | None = None):
+        self.center = _vec3("center", center)
+        self.size = _vec3("size", size, positive=True)
+        self.chi = _scalar("chi", chi, lo=-1.0, lo_open=True)
+        try:
+            cells = tuple(int(c) for c in cells)
+        except (TypeError, ValueError):
+            raise ValueError(f"invalid cells = {cells!r}: expected three positive integers") from None
+        if len(cells) != 3 or any(c < 1 for c in cells):
+            raise ValueError(f"invalid cells = {cells!r}: expected three integers >= 1")
+        self.cells = cells
+        self.name = name or "block"
+
+    @property
+    def n_elements(self) -> int:
+        return self.cells[0] * self.cells[1] * self.cells[2]
+
+    def _add(self, core) -> int:
+        return core.add_block(self.name, self.center, self.size, self.chi, self.cells)
+
+
+class ElementSet:
+    """Arbitrary magnetizable elements, e.g. particles: ``centers`` (n, 3) [m], ``sizes``
+    (n, 3) edge lengths or (n,) cube edges / sphere diameters [m], ``chi`` scalar or (n,).
+    ``shape`` is "cuboid" or "sphere". Elements of one set may overlap (moving particles do):
+    the overlap is counted twice in B, and the interaction stays finite."""
+
+    def __init__(self, centers, sizes, chi, shape: str = "cuboid", name: str | None = None):
+        c = np.asarray(centers, dtype=np.float64)
+        if c.ndim != 2 or c.shape[1] != 3 or len(c) == 0:
+            raise ValueError(f"invalid centers: expected shape (n, 3) with n >= 1, got {c.shape}")
+        n = len(c)
+        s = np.asarray(sizes, dtype=np.float64)
+        if s.ndim == 0 or s.shape == (n,):
+            s = np.repeat(np.broadcast_to(s, (n,))[:, None], 3, axis=1)
+        if s.shape != (n, 3):
+            raise ValueError(f"invalid sizes: expected shape (n, 3) or (n,) with n = {n}, got {s.shape}")
+        ch = np.asarray(chi, dtype=np.float64)
+        if ch.ndim == 0:
+            ch = np.full(n, float(ch))
+        if ch.shape != (n,):
+            raise ValueError(f"invalid chi: expected a scalar or shape ({n},), got {ch.shape}")
+        if shape not in ("cuboid", "sphere"):
+            raise ValueError(f"invalid shape = {shape!r}: allowed 'cuboid' or 'sphere'")
+        self.centers = np.ascontiguousarray(c)
+        self.sizes = np.ascontiguousarray(s)
+        self.chi = np.ascontiguousarray(ch)
+        self.shape = shape
+        self.name = name or "elements"
+
+    @property
+    def n_elements(self) -> int:
+        return len(self.centers)
+
+    def _add(self, core) -> int:
+        return core.add_element_set(self.name, self.centers, self.sizes, self.chi, self.shape)
+
+
+Source = CuboidMagnet | SphereMagnet | BoxConductor | RectangularCoil | CircularCoil
+Body = SoftBlock | ElementSet
+
+
+class MagneticSystem:
+    """Sources, magnetizable bodies and a uniform applied field ``applied_H`` [A/m]."""
+
+    def __init__(self, sources: Sequence = (), bodies: Sequence = (), applied_H=(0.0, 0.0, 0.0)):
+        self.sources = list(sources)
+        self.bodies = list(bodies)
+        for i, s in enumerate(self.sources):
+            if not isinstance(s, (CuboidMagnet, SphereMagnet, BoxConductor, RectangularCoil, CircularCoil)):
+                raise ValueError(f"invalid sources[{i}] = {type(s).__name__}: expected a magnet, conductor or coil")
+        for i, b in enumerate(self.bodies):
+            if not isinstance(b, (SoftBlock, ElementSet)):
+                raise ValueError(f"invalid bodies[{i}] = {type(b).__name__}: expected SoftBlock or ElementSet")
+        self.applied_H = _vec3("applied_H", applied_H)
+        if not self.sources and not self.bodies:
+            raise ValueError("invalid system: no sources and no bodies; give at least one")
+        self._core = _core.System()
+        for s in self.sources:
+            s._add(self._core)
+        if np.any(self.applied_H != 0):
+            self._core.add_uniform_field(self.applied_H)
+        self._body_index = {}
+        for b in self.bodies:
+            self._body_index[id(b)] = b._add(self._core)
+        self._core.validate()
+
+    @property
+    def n_elements(self) -> int:
+        return self._core.n_elements
+
+    def solve(self, method: str = "auto", *, tolerance: float = 1e-10, restart: int = 80,
+              max_iterations: int = 3000) -> "MagneticSolution":
+        """Solves for the element magnetizations. ``method``: "auto" (dense LU up to 6000
+        unknowns, dense GMRES above), "dense-lu", "dense-gmres"."""
+        _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        report = self._core.solve(method, tolerance, int(restart), int(max_iterations))
+        return MagneticSolution(self, dict(report))
+
+    # field of the sources alone (no solve needed)
+    def H(self, points) -> np.ndarray:
+        """H [A/m] of the sources alone (bodies unmagnetized)."""
+        p, single = _points("points", points)
+        out = _core.System()
+        for s in self.sources:
+            s._add(out)
+        if np.any(self.applied_H != 0):
+            out.add_uniform_field(self.applied_H)
+        h = out.h(p)
+        return h[0] if single else h
+
+
+@dataclass
+class MagneticSolution:
+    """The solved system. Field evaluation anywhere; per-body magnetization, force, torque."""
+
+    system: MagneticSystem
+    report: dict = field(default_factory=dict)
+
+    def _body(self, body) -> tuple[int, int, int]:
+        idx = self.system._body_index.get(id(body))
+        if idx is None:
+            raise ValueError(f"invalid body: {getattr(body, 'name', body)!r} is not part of this system")
+        a, b = self.system._core.body_ranges[idx]
+        return idx, a, b
+
+    def H(self, points) -> np.ndarray:
+        """H [A/m] at ``points`` (n, 3) [m] -> (n, 3)."""
+        p, single = _points("points", points)
+        h = self.system._core.h(p)
+        return h[0] if single else h
+
+    def B(self, points) -> np.ndarray:
+        """B [T] at ``points`` (n, 3) [m] -> (n, 3). On a face of a magnet or cell, the mean of
+        the two one-sided limits."""
+        p, single = _points("points", points)
+        b = self.system._core.b(p)
+        return b[0] if single else b
+
+    def gradient(self, points) -> np.ndarray:
+        """dH_i/dx_k [A/m^2] at ``points`` -> (n, 3, 3), index [n, i, k]."""
+        p, single = _points("points", points)
+        g = self.system._core.gradient(p)
+        return g[0] if single else g
+
+    def magnetization(self, body=None) -> np.ndarray:
+        """M [A/m] of the body's elements (cells, 3), or of all elements."""
+        m = self.system._core.magnetization()
+        if body is None:
+            return m
+        _, a, b = self._body(body)
+        return m[a:b]
+
+    def polarization(self, body=None) -> np.ndarray:
+        """J = mu0 M [T] of the body's elements (cells, 3)."""
+        return MU0 * self.magnetization(body)
+
+    def element_centers(self, body=None) -> np.ndarray:
+        c = self.system._core.element_centers
+        if body is None:
+            return c
+        _, a, b = self._body(body)
+        return c[a:b]
+
+    def element_sizes(self, body=None) -> np.ndarray:
+        s = self.system._core.element_sizes
+        if body is None:
+            return s
+        _, a, b = self._body(body)
+        return s[a:b]
+
+    def element_forces(self, body, about=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+        """Per-element force [N] and torque about ``about`` [N m] on ``body`` from everything
+        outside it (Kelvin force mu0 V (M . grad) H_ext at each element centre)."""
+        idx, _, _ = self._body(body)
+        return self.system._core.element_wrenches(idx, _vec3("about", about))
+
+    def force(self, body) -> np.ndarray:
+        """Net magnetic force [N] on ``body``."""
+        f, _ = self.element_forces(body)
+        return f.sum(axis=0)
+
+    def torque(self, body, about=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """Net magnetic torque [N m] on ``body`` about the point ``about`` [m]."""
+        _, t = self.element_forces(body, about)
+        return t.sum(axis=0)
