@@ -235,9 +235,9 @@ class MagneticSystem:
     def n_elements(self) -> int:
         return self._core.n_elements
 
-    def solve(self, method: str = "auto", *, tolerance: float = 1e-10, restart: int = 80,
+    def solve(self, method: str = "auto", *, tolerance: float = 1e-10, restart: int = 200,
               max_iterations: int = 3000) -> "MagneticSolution":
-        """Solves for the element magnetizations. ``method``: "auto" (dense LU up to 6000
+        """Solves for the element magnetizations. ``method``: "auto" (dense LU up to 1500
         unknowns, dense GMRES above), "dense-lu", "dense-gmres"."""
         _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         report = self._core.solve(method, tolerance, int(restart), int(max_iterations))

@@ -18,7 +18,7 @@ use std::f64::consts::PI;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
-    /// Dense LU up to `AUTO_LU_MAX_UNKNOWNS`, dense GMRES above.
+    /// Dense LU up to `AUTO_LU_MAX_UNKNOWNS` unknowns, dense GMRES above.
     Auto,
     /// Dense matrix, LU with partial pivoting (faer).
     DenseLu,
@@ -27,8 +27,8 @@ pub enum Method {
 }
 
 /// Above this many unknowns `Auto` switches from LU (O(n^3)) to GMRES (O(n^2) per iteration).
-/// 6000 unknowns factor in well under a second on two cores.
-pub const AUTO_LU_MAX_UNKNOWNS: usize = 6000;
+/// Measured on 2 cores: at 3000 unknowns (chi 999) LU takes 0.64 s and GMRES 0.28 s.
+pub const AUTO_LU_MAX_UNKNOWNS: usize = 1500;
 
 #[derive(Debug, Clone, Copy)]
 pub struct SolveOptions {
@@ -38,7 +38,7 @@ pub struct SolveOptions {
 
 impl Default for SolveOptions {
     fn default() -> Self {
-        SolveOptions { method: Method::Auto, gmres: GmresOptions { tolerance: 1e-10, restart: 80, max_iterations: 3000 } }
+        SolveOptions { method: Method::Auto, gmres: GmresOptions { tolerance: 1e-10, restart: 200, max_iterations: 3000 } }
     }
 }
 

@@ -245,7 +245,7 @@ impl System {
     }
 
     /// Solves; returns a report dict. `method`: "auto", "dense-lu" or "dense-gmres".
-    #[pyo3(signature = (method="auto", tolerance=1e-10, restart=80, max_iterations=3000))]
+    #[pyo3(signature = (method="auto", tolerance=1e-10, restart=200, max_iterations=3000))]
     fn solve<'py>(&mut self, py: Python<'py>, method: &str, tolerance: f64, restart: usize, max_iterations: usize) -> PyResult<Bound<'py, PyDict>> {
         let method = match method {
             "auto" => mag::Method::Auto,

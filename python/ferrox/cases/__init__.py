@@ -1,0 +1,35 @@
+"""Built-in cases from the thesis, each a function returning a validated case."""
+
+from __future__ import annotations
+
+from ..config import FieldCase, load_case
+
+
+def thesis_check() -> FieldCase:
+    """Thesis Sec. 2.2.3 check case (compared there with 2-D FEM, FEMM).
+
+    A linear permanent magnet 6 mm (x) by 1 mm (y), B_r = 1 T along +y (H_c = 795775 A/m),
+    one element; an iron piece (mu_r = 3000) of the same size on top of it, split into
+    0.2 mm x 0.2 mm cells (30 x 5 = 150); depth 1 m along z to imitate a 2-D problem. The
+    evaluation line A-B runs along y through both pieces at x = 0.1 mm, through the
+    centres of a column of iron cells (at x = 0 it would run along cell faces, where the
+    piecewise-constant magnetization makes H jump). The thesis gives the
+    sizes as "1 mm x 6 mm" without an orientation; we lay both pieces flat, magnetized through
+    their 1 mm thickness, the iron resting on the magnet's pole face.
+    """
+    return load_case({
+        "title": "Thesis Sec. 2.2.3: magnet + iron (mu_r 3000), depth 1 m",
+        "magnets": [{"name": "magnet", "center": [0.0, -0.0005, 0.0], "size": [0.006, 0.001, 1.0],
+                     "coercivity": 795775.0, "direction": [0.0, 1.0, 0.0]}],
+        "blocks": [{"name": "iron", "center": [0.0, 0.0005, 0.0], "size": [0.006, 0.001, 1.0],
+                    "chi": 2999.0, "cells": [30, 5, 1]}],
+        "lines": [{"name": "A-B", "start": [0.0001, -0.003, 0.0], "end": [0.0001, 0.004, 0.0], "points": 701,
+                   "plot": ["Hy"]}],
+        "planes": [{"name": "xy", "origin": [-0.008, -0.005, 0.0], "u": [0.016, 0.0, 0.0],
+                    "v": [0.0, 0.011, 0.0], "shape": [161, 111], "plot": "|B|"}],
+    })
+
+
+BUILTIN = {"thesis_check": thesis_check}
+
+__all__ = ["BUILTIN", "thesis_check"]

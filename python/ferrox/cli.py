@@ -1,0 +1,94 @@
+"""The ``ferrox`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import __version__
+
+
+def _cmd_field(args) -> int:
+    from .config import CaseError, load_case
+    from .fieldcase import run_field_case
+
+    try:
+        case = load_case(args.case, args.set)
+    except CaseError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path("runs") / Path(args.case).stem
+    try:
+        run = run_field_case(case, out)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    _print_files(run)
+    return 0
+
+
+def _print_files(run):
+    print(f"run folder: {run.out.resolve()}")
+    for f in run.files:
+        print(f"  {f}")
+
+
+def _cmd_demo(args) -> int:
+    import numpy as np
+
+    from .cases import thesis_check
+    from .fieldcase import run_field_case
+    from .io import write_csv
+    from .plot import line_plot
+    from .validation.fem2d import thesis_check_fem
+
+    out = Path(args.out)
+    case = thesis_check()
+    print("ferrox demo: thesis Sec. 2.2.3 check case (magnet + mu_r 3000 iron, 150 cells, depth 1 m)")
+    run = run_field_case(case, out)
+    # Fig. 2.8: H_y along A-B, with an independent 2-D finite-element solution for reference
+    ln = case.lines[0]
+    y = np.linspace(ln.start[1], ln.end[1], ln.points)
+    x = np.full_like(y, ln.start[0])
+    pts = np.column_stack([x, y, np.zeros_like(y)])
+    hy = run.solution.H(pts)[:, 1]
+    print("computing the 2-D FEM reference (scikit-fem, A_z formulation) ...")
+    fem = thesis_check_fem(y, x=ln.start[0])
+    run.files.append(write_csv(out / "fig2_8_Hy.csv", {"y_m": y, "Hy_mom_A_per_m": hy, "Hy_fem2d_A_per_m": fem}))
+    run.files.append(line_plot(out / "fig2_8_Hy.png", y * 1e3, {"MoM (ferrox, 150 cells)": hy}, "H_y [A/m]",
+                               "H_y along A-B (thesis Fig. 2.8)", reference={"2-D FEM (scikit-fem)": (y * 1e3, fem)},
+                               xlabel="y [mm]"))
+    _print_files(run)
+    return 0
+
+
+def _cmd_cases(args) -> int:
+    from .cases import BUILTIN
+
+    for name, fn in BUILTIN.items():
+        print(f"{name}: {fn.__doc__.strip().splitlines()[0]}")
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="ferrox", description="Mesh-free magnetic fluid and powder simulation.")
+    p.add_argument("--version", action="version", version=f"ferrox {__version__}")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    f = sub.add_parser("field", help="solve a magnetostatic case file; write CSV, VTK and PNG")
+    f.add_argument("case", help="case file (TOML)")
+    f.add_argument("--out", help="run folder (default runs/<case name>)")
+    f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a case value by dotted key, e.g. blocks.0.chi=999")
+    f.set_defaults(fn=_cmd_field)
+    d = sub.add_parser("demo", help="run the built-in demo case (thesis Sec. 2.2.3)")
+    d.add_argument("--out", default="runs/demo")
+    d.set_defaults(fn=_cmd_demo)
+    c = sub.add_parser("cases", help="list the built-in cases")
+    c.set_defaults(fn=_cmd_cases)
+    args = p.parse_args(argv)
+    return args.fn(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,204 @@
+"""Case-file schema (TOML), validated before any work starts.
+
+Each field declares its unit and bounds once; the error for a bad value names the field's
+dotted path, the value and what is allowed. Unknown keys are errors, not silently ignored.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class MagnetSpec(_Strict):
+    """A permanent cuboid magnet. Give ``polarization`` [T], or ``remanence`` [T] or
+    ``coercivity`` [A/m] together with ``direction``."""
+    name: str = "magnet"
+    center: Vec3 = Field(description="centre [m]")
+    size: Vec3 = Field(description="edge lengths [m]")
+    polarization: Vec3 | None = Field(None, description="J [T]")
+    remanence: float | None = Field(None, description="B_r [T]")
+    coercivity: float | None = Field(None, description="H_c [A/m], B_r = mu0 H_c")
+    direction: Vec3 | None = Field(None, description="magnetization direction (normalized)")
+
+    @field_validator("size")
+    @classmethod
+    def _positive(cls, v):
+        if any(x <= 0 for x in v):
+            raise ValueError(f"all edge lengths must be > 0, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_strength(self):
+        given = [self.polarization is not None, self.remanence is not None, self.coercivity is not None]
+        if sum(given) != 1:
+            raise ValueError("give exactly one of polarization, remanence or coercivity")
+        if (self.remanence is not None or self.coercivity is not None) and self.direction is None:
+            raise ValueError("remanence/coercivity need a direction")
+        return self
+
+
+class ConductorSpec(_Strict):
+    name: str = "conductor"
+    center: Vec3 = Field(description="centre [m]")
+    size: Vec3 = Field(description="edge lengths [m]")
+    current_density: Vec3 = Field(description="J [A/m^2]")
+
+
+class CoilSpec(_Strict):
+    name: str = "coil"
+    kind: Literal["circular", "rectangular"]
+    center: Vec3 = Field(description="centre [m]; the coil lies in the plane z = center[2]")
+    current: float = Field(description="total current (ampere-turns) [A], counter-clockwise about +z")
+    width: float = Field(gt=0, description="in-plane conductor width [m]")
+    height: float = Field(gt=0, description="axial conductor height [m]")
+    radius: float | None = Field(None, gt=0, description="mean radius [m] (circular)")
+    segments: int = Field(72, ge=3, le=100000, description="straight boxes per turn (circular)")
+    inner: list[float] | None = Field(None, min_length=2, max_length=2, description="inner opening [m] (rectangular)")
+
+    @model_validator(mode="after")
+    def _kind_fields(self):
+        if self.kind == "circular" and self.radius is None:
+            raise ValueError("a circular coil needs radius")
+        if self.kind == "rectangular" and self.inner is None:
+            raise ValueError("a rectangular coil needs inner = [lx, ly]")
+        return self
+
+
+class BlockSpec(_Strict):
+    name: str = "block"
+    center: Vec3 = Field(description="centre [m]")
+    size: Vec3 = Field(description="edge lengths [m]")
+    chi: float = Field(gt=-1, description="susceptibility (mu_r - 1)")
+    cells: list[int] = Field(min_length=3, max_length=3, description="cells along x, y, z")
+
+    @field_validator("cells")
+    @classmethod
+    def _cells(cls, v):
+        if any(c < 1 for c in v):
+            raise ValueError(f"all cell counts must be >= 1, got {v}")
+        return v
+
+    @field_validator("size")
+    @classmethod
+    def _positive(cls, v):
+        if any(x <= 0 for x in v):
+            raise ValueError(f"all edge lengths must be > 0, got {v}")
+        return v
+
+
+class LineSpec(_Strict):
+    name: str
+    start: Vec3 = Field(description="[m]")
+    end: Vec3 = Field(description="[m]")
+    points: int = Field(201, ge=2, le=10_000_000)
+    plot: list[str] = Field(default_factory=lambda: ["Hx", "Hy", "Hz"],
+                            description="components to plot: Bx, By, Bz, Hx, Hy, Hz, |B|, |H|")
+
+
+class PlaneSpec(_Strict):
+    name: str
+    origin: Vec3 = Field(description="a corner of the plane [m]")
+    u: Vec3 = Field(description="first edge vector [m]")
+    v: Vec3 = Field(description="second edge vector [m]")
+    shape: list[int] = Field(default_factory=lambda: [81, 81], min_length=2, max_length=2)
+    plot: str = Field("|B|", description="component to map: Bx, By, Bz, Hx, Hy, Hz, |B|, |H|")
+
+
+class SolverSpec(_Strict):
+    method: Literal["auto", "dense-lu", "dense-gmres"] = "auto"
+    tolerance: float = Field(1e-10, gt=0, lt=1)
+    restart: int = Field(200, ge=1)
+    max_iterations: int = Field(3000, ge=1)
+
+
+class FieldCase(_Strict):
+    """A magnetostatic case for ``ferrox field``."""
+    kind: Literal["field"] = "field"
+    title: str = ""
+    magnets: list[MagnetSpec] = Field(default_factory=list)
+    conductors: list[ConductorSpec] = Field(default_factory=list)
+    coils: list[CoilSpec] = Field(default_factory=list)
+    blocks: list[BlockSpec] = Field(default_factory=list)
+    applied_H: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="uniform applied H [A/m]")
+    solver: SolverSpec = Field(default_factory=SolverSpec)
+    lines: list[LineSpec] = Field(default_factory=list)
+    planes: list[PlaneSpec] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _something(self):
+        if not (self.magnets or self.conductors or self.coils or self.blocks or any(self.applied_H)):
+            raise ValueError("the case has no magnets, conductors, coils, blocks or applied field")
+        return self
+
+
+class CaseError(ValueError):
+    """A case file that does not validate; the message lists every bad field."""
+
+
+def _format(err: ValidationError, source: str) -> str:
+    lines = [f"{source}: invalid case"]
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        val = e.get("input")
+        lines.append(f"  {loc or '(top level)'} = {val!r}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def set_dotted(data: dict, key: str, value):
+    """Applies a ``--set a.b.c=value`` override (list indices allowed: ``blocks.0.chi``)."""
+    parts = key.split(".")
+    cur = data
+    for p in parts[:-1]:
+        if isinstance(cur, list):
+            cur = cur[int(p)]
+        else:
+            cur = cur.setdefault(p, {})
+    last = parts[-1]
+    if isinstance(cur, list):
+        cur[int(last)] = value
+    else:
+        cur[last] = value
+
+
+def parse_value(text: str):
+    """A ``--set`` value, read as a TOML value (numbers, lists, strings, booleans)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def load_case(source: str | Path | dict, overrides: list[str] | None = None) -> FieldCase:
+    if isinstance(source, dict):
+        data, name = dict(source), "case"
+    else:
+        path = Path(source)
+        if not path.exists():
+            raise CaseError(f"case file not found: {path}")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise CaseError(f"{path}: not valid TOML: {e}") from None
+        name = str(path)
+    for ov in overrides or []:
+        if "=" not in ov:
+            raise CaseError(f"invalid --set {ov!r}: expected key=value")
+        k, v = ov.split("=", 1)
+        try:
+            set_dotted(data, k.strip(), parse_value(v.strip()))
+        except (IndexError, ValueError, TypeError) as e:
+            raise CaseError(f"invalid --set {ov!r}: {e}") from None
+    try:
+        return FieldCase.model_validate(data)
+    except ValidationError as e:
+        raise CaseError(_format(e, name)) from None
