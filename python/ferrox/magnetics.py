@@ -127,16 +127,27 @@ class RectangularCoil(_Coil):
 
 
 class CircularCoil(_Coil):
-    """A round coil approximated by ``segments`` straight box conductors: mean ``radius``,
-    radial ``width``, axial ``height`` [m], ``current`` [A] total, about the local +z axis."""
+    """A round coil approximated by ``segments`` straight box conductors per layer: mean
+    ``radius``, radial ``width``, axial ``height`` [m], ``current`` [A] total, about the local
+    +z axis. ``layers`` concentric polygons share the width and the current; the error against
+    a round coil falls as 1/segments^2 to a floor ~ (width / (layers radius))^2 / 6."""
 
-    def __init__(self, center, radius, width, height, current, segments: int = 72, rotation=None,
-                 name: str | None = None):
+    def __init__(self, center, radius, width, height, current, segments: int = 72, layers: int = 1,
+                 rotation=None, name: str | None = None):
         c = _vec3("center", center)
         rot = _rotation("rotation", rotation)
-        cs, ss, rs, js = _core.circular_coil_boxes(c, float(radius), float(width), float(height),
-                                                   float(current), int(segments), rot)
-        self.boxes = [BoxConductor(cs[i], ss[i], js[i], rs[i]) for i in range(len(cs))]
+        radius = _scalar("radius", radius, lo=0.0, lo_open=True)
+        width = _scalar("width", width, lo=0.0, lo_open=True)
+        if int(layers) != layers or layers < 1:
+            raise ValueError(f"invalid layers = {layers!r}: an integer >= 1")
+        layers = int(layers)
+        self.boxes = []
+        wl = width / layers
+        for k in range(layers):
+            rk = radius - width / 2 + (k + 0.5) * wl
+            cs, ss, rs, js = _core.circular_coil_boxes(c, rk, wl, float(height), float(current) / layers,
+                                                       int(segments), rot)
+            self.boxes += [BoxConductor(cs[i], ss[i], js[i], rs[i]) for i in range(len(cs))]
         self.name = name or "circular coil"
 
 

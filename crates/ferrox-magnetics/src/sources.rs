@@ -233,10 +233,12 @@ impl Source {
 /// and `rot`): inner opening `inner_x x inner_y`, conductor cross-section `width x height`,
 /// total current `current` [A] (ampere-turns) circulating counter-clockwise about +z.
 ///
-/// The two x-running sides span the full outer length and the two y-running sides fit
-/// between them, so the four boxes tile the coil without overlap; in each corner square the
-/// current runs along x only, which misplaces the current locally there (an error confined to
-/// within about one conductor width of the corners).
+/// Each side's box runs along its conductor's centre line up to the centre lines of the two
+/// sides it meets, so the four boxes are the centre-line rectangle of a thin-wire loop given
+/// a cross-section: in each corner square the inner quadrant is covered twice (x and y
+/// current) and the outer quadrant not at all. Against the thin-wire loop along the centre
+/// lines this leaves an O((width / side)^2) error (tested), where boxes running the full
+/// outer length would leave an O(width / side) one.
 pub fn rectangular_coil(
     center: Vec3,
     inner: [f64; 2],
@@ -260,13 +262,13 @@ pub fn rectangular_coil(
     let frame = Frame::new(center, rot)?;
     let j = current / (width * height);
     let (ax, ay) = (inner[0] / 2.0 + width / 2.0, inner[1] / 2.0 + width / 2.0);
-    let outer_x = inner[0] + 2.0 * width;
+    let (len_x, len_y) = (inner[0] + width, inner[1] + width);
     // (local centre, local size, local current density)
     let parts = [
-        ([0.0, -ay, 0.0], [outer_x, width, height], [j, 0.0, 0.0]),
-        ([0.0, ay, 0.0], [outer_x, width, height], [-j, 0.0, 0.0]),
-        ([ax, 0.0, 0.0], [width, inner[1], height], [0.0, j, 0.0]),
-        ([-ax, 0.0, 0.0], [width, inner[1], height], [0.0, -j, 0.0]),
+        ([0.0, -ay, 0.0], [len_x, width, height], [j, 0.0, 0.0]),
+        ([0.0, ay, 0.0], [len_x, width, height], [-j, 0.0, 0.0]),
+        ([ax, 0.0, 0.0], [width, len_y, height], [0.0, j, 0.0]),
+        ([-ax, 0.0, 0.0], [width, len_y, height], [0.0, -j, 0.0]),
     ];
     parts
         .iter()
@@ -286,7 +288,10 @@ pub fn rectangular_coil(
 /// axial `height`, total current `current` [A] counter-clockwise about +z, as `segments`
 /// straight boxes of the polygon inscribed at the mean radius. Each box spans the chord
 /// length `2 r sin(pi/n)` at mean radius; the field converges to the round coil's as
-/// O(1/n^2) (checked in the tests against the analytic axis field).
+/// O(1/n^2) down to a floor of O((width / radius)^2): a box carries the same current per unit
+/// radius along one chord length at every radius, where the round coil's path at radius r is
+/// 2 pi r long. Splitting the winding into concentric layers (Python `CircularCoil(layers=k)`)
+/// lowers that floor by k^2. Both are checked against the round coil's axis field in the tests.
 pub fn circular_coil(
     center: Vec3,
     radius: f64,

@@ -1,0 +1,175 @@
+"""Interaction solve, cross-checked against:
+
+- a lone cell in a uniform field <> chi / (1 + N chi), N the centre factor (self term erratum);
+- a sphere of lattice cubes <> the analytic sphere 3 chi / (3 + chi) H0 (first-order convergence
+  of the staircase, order asserted);
+- dense LU <> dense GMRES (same system, two solvers);
+- Kelvin force on cells <> Maxwell-stress surface integral of the same solution;
+- the soft-iron block near a magnet <> magpylib-material-response (B at points, cell
+  polarizations) and magpylib.getFT (force), at equal subdivision.
+"""
+
+import magpylib as magpy
+import magpylib_material_response as mmr  # noqa: F401
+import numpy as np
+import pytest
+from magpylib_material_response.demag import apply_demag
+from magpylib_material_response.meshing import mesh_Cuboid
+
+import ferrox as fx
+from ferrox.kernels import cuboid_demag_tensor
+
+
+@pytest.mark.parametrize("chi", [0.5, 3.0, 999.0])
+@pytest.mark.parametrize("size", [(1e-3, 1e-3, 1e-3), (2e-3, 1e-3, 0.5e-3)])
+def test_lone_cell_in_uniform_field(chi, size):
+    H0 = np.array([300.0, -200.0, 1000.0])
+    cell = fx.SoftBlock(center=(0, 0, 0), size=size, chi=chi)
+    sol = fx.MagneticSystem(bodies=[cell], applied_H=H0).solve()
+    N = cuboid_demag_tensor(np.zeros((1, 3)), size)[0][:3]  # centre factors, diagonal
+    expected = chi * H0 / (1 + N * chi)
+    # a 3x3 solve: exact to rounding
+    np.testing.assert_allclose(sol.magnetization(cell)[0], expected, rtol=1e-12)
+    if size[0] == size[1] == size[2]:
+        np.testing.assert_allclose(expected, chi / (1 + chi / 3) * H0, rtol=1e-14)
+
+
+def _lattice_sphere(n, radius=0.5e-3):
+    h = 2 * radius / n
+    ax = (np.arange(n) + 0.5) * h - radius
+    X, Y, Z = np.meshgrid(ax, ax, ax, indexing="ij")
+    c = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    return c[np.linalg.norm(c, axis=1) < radius], h
+
+
+def test_lattice_sphere_converges_to_analytic_first_order():
+    chi, H0 = 3.0, 1000.0
+    ref = 3 * chi / (3 + chi) * H0
+    ns = [6, 8, 10, 12, 14]
+    errs = []
+    for n in ns:
+        c, h = _lattice_sphere(n)
+        cloud = fx.ElementSet(c, h, chi)
+        sol = fx.MagneticSystem(bodies=[cloud], applied_H=(0, 0, H0)).solve()
+        M = sol.magnetization(cloud)
+        centre = np.argmin(np.linalg.norm(c, axis=1))
+        errs.append(abs(M[centre, 2] / ref - 1))
+        # J = mu0 M: the API's polarization
+        np.testing.assert_allclose(sol.polarization(cloud), fx.MU0 * M)
+    order = -np.polyfit(np.log(ns), np.log(errs), 1)[0]
+    # The staircase surface moves by O(h), so the centre field converges at first order;
+    # measured 0.95 (docs/validation.md). Band 0.7-1.3 allows the staircase's irregularity.
+    assert 0.7 < order < 1.3, (order, errs)
+    assert errs[-1] < 0.035
+    assert all(b < a for a, b in zip(errs, errs[1:]))
+
+
+def test_lu_and_gmres_agree():
+    magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01, 0.01, 0.01), polarization=(0.1, 0, 1.0))
+    iron = fx.SoftBlock(center=(0.002, 0, 0.013), size=(0.01, 0.006, 0.004), chi=999.0, cells=(8, 6, 4))
+    cloud = fx.ElementSet(np.array([[0.02, 0.0, 0.0], [0.0205, 0.0004, 0.0]]), 0.001, 50.0)  # overlapping pair
+    system = fx.MagneticSystem(sources=[magnet], bodies=[iron, cloud])
+    lu = system.solve("dense-lu")
+    gm = system.solve("dense-gmres", tolerance=1e-12)
+    assert gm.report["relative_residual"] < 1e-11
+    m_lu, m_gm = lu.magnetization(), gm.magnetization()
+    # residual 1e-12 with condition ~chi: agreement ~1e-9 relative
+    np.testing.assert_allclose(m_gm, m_lu, rtol=0, atol=1e-8 * np.abs(m_lu).max())
+    assert np.all(np.isfinite(lu.magnetization(cloud)))
+
+
+def maxwell_force(sol, lo, hi, order=32):
+    """F = closed-surface integral of (B (B.n) - B^2 n / 2) / mu0, Gauss-Legendre per face."""
+    x, w = np.polynomial.legendre.leggauss(order)
+    F = np.zeros(3)
+    for ax in range(3):
+        others = [d for d in range(3) if d != ax]
+        u = (lo[others[0]] + hi[others[0]]) / 2 + (hi[others[0]] - lo[others[0]]) / 2 * x
+        v = (lo[others[1]] + hi[others[1]]) / 2 + (hi[others[1]] - lo[others[1]]) / 2 * x
+        W = np.outer((hi[others[0]] - lo[others[0]]) / 2 * w, (hi[others[1]] - lo[others[1]]) / 2 * w).ravel()
+        U, V = np.meshgrid(u, v, indexing="ij")
+        for plane, sgn in ((lo[ax], -1.0), (hi[ax], 1.0)):
+            P = np.zeros((U.size, 3))
+            P[:, ax], P[:, others[0]], P[:, others[1]] = plane, U.ravel(), V.ravel()
+            B = sol.B(P)
+            n = np.zeros(3)
+            n[ax] = sgn
+            T = (B * (B @ n)[:, None] - 0.5 * (B ** 2).sum(1)[:, None] * n) / fx.MU0
+            F += (T * W[:, None]).sum(0)
+    return F
+
+
+def test_kelvin_force_matches_maxwell_stress():
+    magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01, 0.01, 0.01), polarization=(0, 0, 1.0))
+    diffs = []
+    for n in (4, 6):
+        iron = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01, 0.01, 0.01), chi=999.0, cells=(n, n, n))
+        sol = fx.MagneticSystem(sources=[magnet], bodies=[iron]).solve()
+        Fk = sol.force(iron)
+        Fm = maxwell_force(sol, np.array([-0.0075, -0.0075, 0.0075]), np.array([0.0075, 0.0075, 0.0225]))
+        diffs.append(abs(Fk[2] / Fm[2] - 1))
+        # lateral components vanish by symmetry
+        assert abs(Fk[0]) < 1e-9 * abs(Fk[2]) and abs(Fk[1]) < 1e-9 * abs(Fk[2])
+    # The centre-point Kelvin force is a midpoint rule per cell: measured 3.0e-4 (n = 4) and
+    # 5.8e-5 (n = 6); the surface quadrature contributes ~5e-6.
+    assert diffs[0] < 5e-4 and diffs[1] < 1e-4
+    assert diffs[1] < diffs[0] / 3
+
+
+def _mmr_soft_iron(n):
+    magnet = magpy.magnet.Cuboid(polarization=(0, 0, 1.0), dimension=(0.01, 0.01, 0.01), position=(0, 0, 0))
+    iron = magpy.magnet.Cuboid(polarization=(0, 0, 0), dimension=(0.01, 0.01, 0.01), position=(0, 0, 0.015))
+    magnet.susceptibility = 0.0
+    iron_mesh = mesh_Cuboid(iron, (n, n, n))
+    iron_mesh.susceptibility = 999.0
+    coll = magpy.Collection(magnet, iron_mesh)
+    apply_demag(coll, inplace=True, solver="direct")
+    return magnet, iron_mesh
+
+
+def test_soft_iron_matches_magpylib_material_response():
+    n = 6
+    mag_ref, iron_ref = _mmr_soft_iron(n)
+    magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01, 0.01, 0.01), polarization=(0, 0, 1.0))
+    iron = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01, 0.01, 0.01), chi=999.0, cells=(n, n, n))
+    sol = fx.MagneticSystem(sources=[magnet], bodies=[iron]).solve()
+    # cell polarizations, matched by centre
+    ref_c = np.array([c.position for c in iron_ref.sources_all])
+    ref_J = np.array([c.orientation.apply(c.polarization) for c in iron_ref.sources_all])
+    ours_c = sol.element_centers(iron)
+    order = [int(np.argmin(np.linalg.norm(ours_c - p, axis=1))) for p in ref_c]
+    J = sol.polarization(iron)[order]
+    # same equations, independent code: the peers agree with each other to 1e-7
+    np.testing.assert_allclose(J, ref_J, rtol=0, atol=1e-7 * np.abs(ref_J).max())
+    # B in the gap and beside the iron
+    pts = np.array([[0, 0, 0.0075], [0.002, -0.003, 0.008], [0.008, 0, 0.015], [0, 0.009, 0.02], [0.001, 0.001, 0.026]])
+    B_ref = magpy.getB([mag_ref, iron_ref], pts, sumup=True)
+    np.testing.assert_allclose(sol.B(pts), B_ref, rtol=0, atol=1e-7 * np.abs(B_ref).max())
+    # force on the iron: magpylib.getFT on the solved cells (each cell one dipole, finite
+    # differences with eps 1e-5 of the system size) <> ferrox's analytic-gradient Kelvin force
+    F_ref, _ = magpy.getFT(mag_ref, iron_ref, meshing=1, eps=1e-7)
+    F = sol.force(iron)
+    np.testing.assert_allclose(F, F_ref, rtol=0, atol=1e-5 * abs(F_ref[2]))
+
+
+def test_soft_iron_force_converges_under_refinement():
+    magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01, 0.01, 0.01), polarization=(0, 0, 1.0))
+    F = []
+    for n in (4, 8):
+        iron = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01, 0.01, 0.01), chi=999.0, cells=(n, n, n))
+        F.append(fx.MagneticSystem(sources=[magnet], bodies=[iron]).solve().force(iron)[2])
+    # measured: -1.1396 N (4^3), -1.1676 N (8^3), -1.1745 N (12^3): first order, ~1% left at 8^3
+    assert F[0] < 0 and F[1] < F[0]
+    assert abs(F[1] - F[0]) / abs(F[1]) < 0.03
+
+
+def test_torque_changes_with_pivot_as_r_cross_f():
+    # torque about a new pivot = torque about the old one + (p_old - p_new) x F_total
+    magnet = fx.CuboidMagnet(center=(0.003, 0, 0), size=(0.01, 0.01, 0.01), polarization=(0.3, 0, 1.0))
+    iron = fx.SoftBlock(center=(0, 0, 0.015), size=(0.012, 0.006, 0.004), chi=100.0, cells=(6, 3, 2))
+    sol = fx.MagneticSystem(sources=[magnet], bodies=[iron]).solve()
+    f, t = sol.element_forces(iron, about=(0, 0, 0.015))
+    f2, t2 = sol.element_forces(iron, about=(0.01, 0.0, 0.0))
+    dp = np.array([0, 0, 0.015]) - np.array([0.01, 0.0, 0.0])
+    np.testing.assert_allclose(t2.sum(0), t.sum(0) + np.cross(dp, f.sum(0)), rtol=1e-10, atol=1e-15)
+    assert np.linalg.norm(sol.torque(iron, about=(0, 0, 0.015))) > 0

@@ -1,0 +1,30 @@
+"""Thesis Sec. 2.2.3: MoM (150 iron cells, depth 1 m) <> an independent 2-D FEM solution
+(scikit-fem, A_z, quadratic triangles, A = 0 on a box of half-width 60 mm) computed here.
+"""
+
+import numpy as np
+
+from ferrox.cases import thesis_check
+from ferrox.fieldcase import build_system
+from ferrox.validation.fem2d import thesis_check_fem
+
+
+def test_hy_along_line_matches_2d_fem():
+    case = thesis_check()
+    system, _, _ = build_system(case)
+    sol = system.solve()
+    x = case.lines[0].start[0]
+    # sample away from the material interfaces (y = -1, 0, 1 mm), where H_y jumps
+    y = np.concatenate([np.linspace(-3e-3, -1.1e-3, 20), np.linspace(-0.9e-3, -0.1e-3, 9),
+                        np.linspace(1.1e-3, 4e-3, 20)])
+    hy = sol.H(np.column_stack([np.full_like(y, x), y, np.zeros_like(y)]))[:, 1]
+    fem = thesis_check_fem(y, x=x, h=0.1e-3)
+    scale = np.abs(fem).max()
+    err = np.abs(hy - fem) / scale
+    # Inside the magnet and in the air both agree to ~1% of the peak |H_y| (measured 0.5%,
+    # docs/validation.md); the residual is the MoM's 150-cell discretization of the iron, the
+    # FEM mesh and box, and the 1 m depth (z leakage) of the 3-D model.
+    assert err.max() < 0.02, err.max()
+    inside = (y > -1e-3) & (y < 0)
+    # the thesis notes FEM slightly larger in magnitude inside the magnet (no z leakage)
+    assert np.mean(np.abs(fem[inside])) >= np.mean(np.abs(hy[inside])) * 0.999
