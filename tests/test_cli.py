@@ -1,0 +1,72 @@
+"""The command line: the demo and a case file run end to end into a run folder with real
+outputs; bad case files are refused with the field named."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def ferrox(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "ferrox.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_demo_writes_outputs(tmp_path):
+    r = ferrox("demo", "--out", str(tmp_path / "demo"))
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "demo"
+    for name in ("fig2_8_Hy.png", "fig2_8_Hy.csv", "elements.vtu", "magnets.vtu", "line_A-B.csv",
+                 "plane_xy.png", "case.resolved.toml", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert str(out.resolve()) in r.stdout
+    with open(out / "fig2_8_Hy.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    mom = np.array([float(r["Hy_mom_A_per_m"]) for r in rows])
+    fem = np.array([float(r["Hy_fem2d_A_per_m"]) for r in rows])
+    assert np.all(np.isfinite(mom)) and np.all(np.isfinite(fem))
+    # inside the magnet H_y ~ -6.8e5 A/m (demagnetizing field of a flat magnet, J = 1 T)
+    y = np.array([float(r["y_m"]) for r in rows])
+    inside = (y > -0.9e-3) & (y < -0.1e-3)
+    assert -7.5e5 < mom[inside].mean() < -6.0e5
+    assert (out / "elements.vtu").read_text().count("J_T") >= 1
+
+
+def test_field_case_file_with_override(tmp_path):
+    r = ferrox("field", str(ROOT / "cases" / "soft_iron.toml"), "--out", str(tmp_path / "run"),
+               "--set", "blocks.0.cells=[4, 4, 4]")
+    assert r.returncode == 0, r.stderr
+    resolved = (tmp_path / "run" / "case.resolved.toml").read_text()
+    assert "cells = [\n    4," in resolved or "cells = [4, 4, 4]" in resolved
+    assert (tmp_path / "run" / "line_axis_B.png").exists()
+    assert (tmp_path / "run" / "plane_side.vtu").exists()
+
+
+@pytest.mark.parametrize("override, message", [
+    ("blocks.0.chi=-3", "blocks.0.chi"),
+    ("blocks.0.cells=[0, 2, 2]", "blocks.0.cells"),
+    ("magnets.0.size=[0.01, -1, 0.01]", "magnets.0.size"),
+    ("solver.method='fast'", "solver.method"),
+    ("blocks.0.colour=2", "blocks.0.colour"),
+])
+def test_bad_case_values_are_named(tmp_path, override, message):
+    r = ferrox("field", str(ROOT / "cases" / "soft_iron.toml"), "--out", str(tmp_path / "bad"), "--set", override)
+    assert r.returncode == 2
+    assert message in r.stderr, r.stderr
+    assert not (tmp_path / "bad").exists()  # refused before any work
+
+
+def test_overlap_in_case_file_is_refused(tmp_path):
+    r = ferrox("field", str(ROOT / "cases" / "soft_iron.toml"), "--out", str(tmp_path / "bad"),
+               "--set", "blocks.0.center=[0, 0, 0.005]")
+    assert r.returncode == 2
+    assert "overlap" in r.stderr
+
+
+def test_cases_lists_builtins():
+    r = ferrox("cases")
+    assert r.returncode == 0 and "thesis_check" in r.stdout
