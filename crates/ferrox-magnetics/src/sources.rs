@@ -143,9 +143,7 @@ impl Source {
         match self {
             Source::Cuboid(m) => {
                 let q = m.frame.to_local(p);
-                let n = cuboid::demag_tensor(q, m.half);
-                let h = sym_matvec(&n, m.m_local);
-                m.frame.vec_to_global([-h[0], -h[1], -h[2]])
+                m.frame.vec_to_global(cuboid::field(q, m.half, m.m_local))
             }
             Source::Sphere(s) => {
                 let n = sphere::demag_tensor(sub(p, s.center), s.radius);

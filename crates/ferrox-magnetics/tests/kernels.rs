@@ -203,3 +203,63 @@ fn sphere_dipole_and_inside() {
         assert!((fd - an).abs() < 1e-8, "k={k} fd={fd} an={an}");
     }
 }
+
+#[test]
+fn fast_atan_matches_libm() {
+    let mut s = 5u64;
+    let mut worst = 0.0f64;
+    for i in 0..200_000 {
+        // log-uniform magnitudes from 1e-12 to 1e12, both signs, plus the reduction edges
+        let x = if i < 6 {
+            [0.66, 2.414213562373095, -0.66, 1.0, 0.0, 1e300][i]
+        } else {
+            let e = (lcg(&mut s) - 0.5) * 24.0;
+            let v = 10f64.powf(e);
+            if lcg(&mut s) < 0.5 { -v } else { v }
+        };
+        let a = cuboid::atan_fast(x);
+        let b = x.atan();
+        let ulp = (b.abs() * f64::EPSILON).max(f64::MIN_POSITIVE);
+        worst = worst.max((a - b).abs() / ulp);
+    }
+    assert!(worst <= 2.0, "worst error {worst} ulp");
+}
+
+#[test]
+fn field_equals_tensor_times_magnetization() {
+    let half = [0.3, 0.45, 0.6];
+    let mut s = 3u64;
+    for _ in 0..500 {
+        let p = [(lcg(&mut s) - 0.5) * 3.0, (lcg(&mut s) - 0.5) * 3.0, (lcg(&mut s) - 0.5) * 3.0];
+        let n = cuboid::demag_tensor(p, half);
+        for m in [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.3, -0.2, 0.9]] {
+            let h = cuboid::field(p, half, m);
+            let r = ferrox_core::vec3::sym_matvec(&n, m);
+            for d in 0..3 {
+                assert!((h[d] + r[d]).abs() < 1e-14, "{p:?} {m:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn fast_atan2_matches_libm() {
+    let mut s = 9u64;
+    let mut worst = 0.0f64;
+    for i in 0..200_000 {
+        let (y, x) = if i < 8 {
+            [(0.0, 0.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0), (1.0, 1.0), (-1.0, -1.0), (0.4142135, 1.0), (1e-300, -1.0)][i]
+        } else {
+            let m = |s: &mut u64| {
+                let v = 10f64.powf((lcg(s) - 0.5) * 16.0);
+                if lcg(s) < 0.5 { -v } else { v }
+            };
+            (m(&mut s), m(&mut s))
+        };
+        let a = cuboid::atan2_fast(y, x);
+        let b = y.atan2(x);
+        let ulp = (b.abs() * f64::EPSILON).max(f64::MIN_POSITIVE);
+        worst = worst.max((a - b).abs() / ulp);
+    }
+    assert!(worst <= 3.0, "worst error {worst} ulp");
+}

@@ -25,7 +25,11 @@ fn rows3(name: &str, a: &PyReadonlyArray2<f64>) -> PyResult<Vec<[f64; 3]>> {
     if v.ncols() != 3 {
         return Err(PyValueError::new_err(format!("invalid {name}: shape {:?}, expected (n, 3)", v.shape())));
     }
-    Ok(v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect())
+    match v.as_slice() {
+        // C-contiguous: reinterpret as rows without a per-element loop
+        Some(flat) => Ok(flat.as_chunks::<3>().0.to_vec()),
+        None => Ok(v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()),
+    }
 }
 
 fn vec3(name: &str, a: &PyReadonlyArray1<f64>) -> PyResult<[f64; 3]> {
@@ -50,21 +54,18 @@ fn mat3(name: &str, a: Option<PyReadonlyArray2<f64>>) -> PyResult<Option<[[f64; 
 }
 
 fn out3<'py>(py: Python<'py>, v: Vec<[f64; 3]>) -> Bound<'py, PyArray2<f64>> {
-    let n = v.len();
-    let flat: Vec<f64> = v.into_iter().flatten().collect();
-    Array2::from_shape_vec((n, 3), flat).expect("shape").into_pyarray(py)
+    out_cols(py, v)
 }
 
+/// Moves rows into a NumPy array without copying (the buffer changes owner).
 fn out_cols<'py, const K: usize>(py: Python<'py>, v: Vec<[f64; K]>) -> Bound<'py, PyArray2<f64>> {
     let n = v.len();
-    let flat: Vec<f64> = v.into_iter().flatten().collect();
-    Array2::from_shape_vec((n, K), flat).expect("shape").into_pyarray(py)
+    Array2::from_shape_vec((n, K), v.into_flattened()).expect("shape").into_pyarray(py)
 }
 
 fn out33<'py>(py: Python<'py>, v: Vec<[[f64; 3]; 3]>) -> Bound<'py, PyArray3<f64>> {
     let n = v.len();
-    let flat: Vec<f64> = v.into_iter().flatten().flatten().collect();
-    Array3::from_shape_vec((n, 3, 3), flat).expect("shape").into_pyarray(py)
+    Array3::from_shape_vec((n, 3, 3), v.into_flattened().into_flattened()).expect("shape").into_pyarray(py)
 }
 
 /// Demagnetizing tensor of a cuboid with half-sizes `half` [m] centred at the origin, at

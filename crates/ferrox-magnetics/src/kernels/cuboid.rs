@@ -71,6 +71,70 @@ fn log_pair(w1: f64, rho1: f64, w0: f64, rho0: f64, s2: f64) -> f64 {
     }
 }
 
+/// Arctangent accurate to about 1 ulp, inlinable and branch-light: the Cephes `atan`
+/// (S. L. Moshier, Cephes Math Library, atan.c: range reduction at tan(3 pi/8) and 0.66, then
+/// a degree 4/5 rational in x^2). Written here because the libm call cannot be inlined into the
+/// corner loops, where it costs about half of a field evaluation; no maintained crate offers
+/// an inlinable f64 atan. Checked against `f64::atan` in the tests (max error 2 ulp).
+#[inline(always)]
+pub fn atan_fast(x: f64) -> f64 {
+    const T3P8: f64 = 2.414_213_562_373_095_048_8;
+    const MOREBITS: f64 = 6.123_233_995_736_766e-17;
+    let ax = x.abs();
+    let y = if ax > T3P8 {
+        std::f64::consts::FRAC_PI_2 + (atan_core(-1.0 / ax) + MOREBITS)
+    } else if ax > 0.66 {
+        std::f64::consts::FRAC_PI_4 + (atan_core((ax - 1.0) / (ax + 1.0)) + 0.5 * MOREBITS)
+    } else {
+        atan_core(ax)
+    };
+    y.copysign(x)
+}
+
+/// Core of [`atan_fast`] for `|r| <= tan(pi/8)`: the Cephes rational.
+#[inline(always)]
+fn atan_core(r: f64) -> f64 {
+    const P: [f64; 5] = [
+        -8.750_608_600_031_904_122_785e-1,
+        -1.615_753_718_733_365_076_637e1,
+        -7.500_855_792_314_704_667_340e1,
+        -1.228_866_684_490_136_173_410e2,
+        -6.485_021_904_942_025_371_773e1,
+    ];
+    const Q: [f64; 5] = [
+        2.485_846_490_142_306_297_962e1,
+        1.650_270_098_316_988_542_046e2,
+        4.328_810_604_912_902_668_951e2,
+        4.853_903_996_359_136_964_868e2,
+        1.945_506_571_482_613_964_425e2,
+    ];
+    let z = r * r;
+    let num = (((P[0] * z + P[1]) * z + P[2]) * z + P[3]) * z + P[4];
+    let den = ((((z + Q[0]) * z + Q[1]) * z + Q[2]) * z + Q[3]) * z + Q[4];
+    r * (z * num / den) + r
+}
+
+/// `atan2(y, x)` in (-pi, pi], two divisions: octant reduction to `t = min/max`, a second
+/// reduction at tan(pi/8) folded into the same division, then [`atan_core`].
+/// `atan2(0, 0) = 0`. Checked against `f64::atan2` in the tests.
+#[inline(always)]
+pub fn atan2_fast(y: f64, x: f64) -> f64 {
+    const TAN_PI_8: f64 = 0.414_213_562_373_095_048_8;
+    let (ax, ay) = (x.abs(), y.abs());
+    let (mx, mn) = if ay > ax { (ay, ax) } else { (ax, ay) };
+    if mx == 0.0 {
+        return 0.0;
+    }
+    let a = if mn > TAN_PI_8 * mx {
+        std::f64::consts::FRAC_PI_4 + atan_core((mn - mx) / (mn + mx))
+    } else {
+        atan_core(mn / mx)
+    };
+    let a = if ay > ax { std::f64::consts::FRAC_PI_2 - a } else { a };
+    let a = if x < 0.0 { std::f64::consts::PI - a } else { a };
+    a.copysign(y)
+}
+
 #[inline(always)]
 fn atan_term(num: f64, den: f64) -> f64 {
     // atan(num/den) with den = U rho; den = 0 only on the face plane U = 0 (or a corner),
@@ -78,7 +142,110 @@ fn atan_term(num: f64, den: f64) -> f64 {
     if den == 0.0 {
         0.0
     } else {
-        (num / den).atan()
+        atan_fast(num / den)
+    }
+}
+
+/// Corner data of a point relative to a cuboid: `U, V, W` at the upper (index 0) and lower
+/// (index 1) limits, their squares and the eight distances.
+struct Corners {
+    us: [f64; 2],
+    vs: [f64; 2],
+    ws: [f64; 2],
+    u2: [f64; 2],
+    v2: [f64; 2],
+    w2: [f64; 2],
+    rho: [[[f64; 2]; 2]; 2],
+}
+
+impl Corners {
+    #[inline(always)]
+    fn new(p: [f64; 3], half: [f64; 3]) -> Self {
+        let us = [p[0] + half[0], p[0] - half[0]];
+        let vs = [p[1] + half[1], p[1] - half[1]];
+        let ws = [p[2] + half[2], p[2] - half[2]];
+        let (u2, v2, w2) = ([us[0] * us[0], us[1] * us[1]], [vs[0] * vs[0], vs[1] * vs[1]], [ws[0] * ws[0], ws[1] * ws[1]]);
+        let mut rho = [[[0.0f64; 2]; 2]; 2];
+        for i in 0..2 {
+            for j in 0..2 {
+                for k in 0..2 {
+                    rho[i][j][k] = (u2[i] + v2[j] + w2[k]).sqrt();
+                }
+            }
+        }
+        Corners { us, vs, ws, u2, v2, w2, rho }
+    }
+
+    /// `sum eps atan(B C / (A rho))` for the diagonal component along axis `a` (0, 1, 2).
+    ///
+    /// The two corners of each pair along the next axis share `A`, so with
+    /// `d = |A| rho > 0` and `n = sgn(A) B C` their difference
+    /// `atan(n1/d1) - atan(n0/d0) = atan2(n1 d0 - d1 n0, d1 d0 + n1 n0)` exactly (each term lies
+    /// in (-pi/2, pi/2)): four `atan2` instead of eight `atan`. A pair with `A = 0` (the point
+    /// on the face plane) contributes 0, the face-average convention.
+    #[inline(always)]
+    fn diag(&self, a: usize) -> f64 {
+        let mut s = 0.0;
+        for i in 0..2 {
+            for j in 0..2 {
+                // pair over the third index; (A, B, C) per axis
+                let (aa, n1, n0, r1, r0, e) = match a {
+                    // N_xx: A = U_i, pair over k (W), B C = V_j W_k
+                    0 => (self.us[i], self.vs[j] * self.ws[0], self.vs[j] * self.ws[1], self.rho[i][j][0], self.rho[i][j][1], i + j),
+                    // N_yy: A = V_i, pair over k (W), B C = U_j W_k
+                    1 => (self.vs[i], self.us[j] * self.ws[0], self.us[j] * self.ws[1], self.rho[j][i][0], self.rho[j][i][1], i + j),
+                    // N_zz: A = W_i, pair over j (V), B C = U_j' V
+                    _ => (self.ws[i], self.us[j] * self.vs[0], self.us[j] * self.vs[1], self.rho[j][0][i], self.rho[j][1][i], i + j),
+                };
+                if aa == 0.0 {
+                    continue;
+                }
+                let sg = if aa > 0.0 { 1.0 } else { -1.0 };
+                let (d1, d0) = (aa.abs() * r1, aa.abs() * r0);
+                let (n1, n0) = (sg * n1, sg * n0);
+                let pair = atan2_fast(n1 * d0 - d1 * n0, d1 * d0 + n1 * n0);
+                s += if e % 2 == 0 { pair } else { -pair };
+            }
+        }
+        s
+    }
+
+    /// `sum eps ln(X + rho)` where X is the coordinate along axis `a` (X = W gives N_xy,
+    /// X = V gives N_xz, X = U gives N_yz), over the four pairs of corners along `a`.
+    /// One logarithm of a product of the eight (cancellation-free) factors when no pair lies
+    /// on an edge line; pair by pair (with the edge conventions) otherwise.
+    #[inline(always)]
+    fn offdiag(&self, a: usize) -> f64 {
+        // (x_upper, x_lower, rho_upper, rho_lower, s2) for each of the 4 pairs, with sign e
+        let mut pairs = [(0.0, 0.0, 0.0, 0.0, 0.0, 1.0); 4];
+        let mut n = 0;
+        for p in 0..2 {
+            for q in 0..2 {
+                let e = if (p + q) % 2 == 0 { 1.0 } else { -1.0 };
+                pairs[n] = match a {
+                    2 => (self.ws[0], self.ws[1], self.rho[p][q][0], self.rho[p][q][1], self.u2[p] + self.v2[q], e),
+                    1 => (self.vs[0], self.vs[1], self.rho[p][0][q], self.rho[p][1][q], self.u2[p] + self.w2[q], e),
+                    _ => (self.us[0], self.us[1], self.rho[0][p][q], self.rho[1][p][q], self.v2[p] + self.w2[q], e),
+                };
+                n += 1;
+            }
+        }
+        if pairs.iter().all(|t| t.4 > 0.0) {
+            let (mut num, mut den) = (1.0f64, 1.0f64);
+            for &(x1, x0, r1, r0, s2, e) in &pairs {
+                let (f1, f0) = (w_plus_rho(x1, r1, s2), w_plus_rho(x0, r0, s2));
+                if e > 0.0 {
+                    num *= f1;
+                    den *= f0;
+                } else {
+                    num *= f0;
+                    den *= f1;
+                }
+            }
+            (num / den).ln()
+        } else {
+            pairs.iter().map(|&(x1, x0, r1, r0, s2, e)| e * log_pair(x1, r1, x0, r0, s2)).sum()
+        }
     }
 }
 
@@ -86,46 +253,34 @@ fn atan_term(num: f64, den: f64) -> f64 {
 /// centred at the origin, at point `p` (both in metres).
 #[inline]
 pub fn demag_tensor(p: [f64; 3], half: [f64; 3]) -> [f64; 6] {
-    let us = [p[0] + half[0], p[0] - half[0]];
-    let vs = [p[1] + half[1], p[1] - half[1]];
-    let ws = [p[2] + half[2], p[2] - half[2]];
-    let (u2, v2, w2) = ([us[0] * us[0], us[1] * us[1]], [vs[0] * vs[0], vs[1] * vs[1]], [ws[0] * ws[0], ws[1] * ws[1]]);
-    let mut rho = [[[0.0f64; 2]; 2]; 2];
-    for i in 0..2 {
-        for j in 0..2 {
-            for k in 0..2 {
-                rho[i][j][k] = (u2[i] + v2[j] + w2[k]).sqrt();
-            }
-        }
-    }
-    let mut nxx = 0.0;
-    let mut nyy = 0.0;
-    let mut nzz = 0.0;
-    for i in 0..2 {
-        for j in 0..2 {
-            for k in 0..2 {
-                let eps = if (i + j + k) % 2 == 0 { 1.0 } else { -1.0 };
-                let (u, v, w, r) = (us[i], vs[j], ws[k], rho[i][j][k]);
-                nxx += eps * atan_term(v * w, u * r);
-                nyy += eps * atan_term(u * w, v * r);
-                nzz += eps * atan_term(u * v, w * r);
-            }
-        }
-    }
-    // Off-diagonal: pairs of corners along the logarithm's own variable.
-    let mut nxy = 0.0; // sum eps ln(W + rho): pairs over k for each (i, j)
-    let mut nxz = 0.0; // sum eps ln(V + rho): pairs over j for each (i, k)
-    let mut nyz = 0.0; // sum eps ln(U + rho): pairs over i for each (j, k)
-    for a in 0..2 {
-        for b in 0..2 {
-            let e = if (a + b) % 2 == 0 { 1.0 } else { -1.0 };
-            // index 0 is the upper limit (eps +1), index 1 the lower (eps -1)
-            nxy += e * log_pair(ws[0], rho[a][b][0], ws[1], rho[a][b][1], u2[a] + v2[b]);
-            nxz += e * log_pair(vs[0], rho[a][0][b], vs[1], rho[a][1][b], u2[a] + w2[b]);
-            nyz += e * log_pair(us[0], rho[0][a][b], us[1], rho[1][a][b], v2[a] + w2[b]);
-        }
-    }
-    [nxx * INV_4PI, nyy * INV_4PI, nzz * INV_4PI, -nxy * INV_4PI, -nxz * INV_4PI, -nyz * INV_4PI]
+    let c = Corners::new(p, half);
+    [
+        c.diag(0) * INV_4PI,
+        c.diag(1) * INV_4PI,
+        c.diag(2) * INV_4PI,
+        -c.offdiag(2) * INV_4PI,
+        -c.offdiag(1) * INV_4PI,
+        -c.offdiag(0) * INV_4PI,
+    ]
+}
+
+/// `H = -N m` [A/m] of the cuboid with magnetization `m` [A/m], computing only the tensor
+/// components that `m` needs (a magnet magnetized along one axis needs three of six).
+#[inline]
+pub fn field(p: [f64; 3], half: [f64; 3], m: [f64; 3]) -> [f64; 3] {
+    let c = Corners::new(p, half);
+    let (mx, my, mz) = (m[0] != 0.0, m[1] != 0.0, m[2] != 0.0);
+    let nxx = if mx { c.diag(0) } else { 0.0 };
+    let nyy = if my { c.diag(1) } else { 0.0 };
+    let nzz = if mz { c.diag(2) } else { 0.0 };
+    let nxy = if mx || my { -c.offdiag(2) } else { 0.0 };
+    let nxz = if mx || mz { -c.offdiag(1) } else { 0.0 };
+    let nyz = if my || mz { -c.offdiag(0) } else { 0.0 };
+    [
+        -(nxx * m[0] + nxy * m[1] + nxz * m[2]) * INV_4PI,
+        -(nxy * m[0] + nyy * m[1] + nyz * m[2]) * INV_4PI,
+        -(nxz * m[0] + nyz * m[1] + nzz * m[2]) * INV_4PI,
+    ]
 }
 
 /// `U / (rho (W + rho))` without cancellation; 0 where it diverges.
