@@ -127,7 +127,8 @@ def test_points_on_edges_and_corners_are_finite():
     # continuous), H_z is the mean of its two one-sided values
     e = 1e-10
     up, dn = sol.H([0, 0, 0.005 + e]), sol.H([0, 0, 0.005 - e])
-    np.testing.assert_allclose(sol.H([0, 0, 0.005]), 0.5 * (up + dn), rtol=1e-6)
+    # (atol: rounding of the corner sums, ~1e-16 of the 8e5 A/m scale)
+    np.testing.assert_allclose(sol.H([0, 0, 0.005]), 0.5 * (up + dn), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(sol.B([0, 0, 0.005])[2], sol.B([0, 0, 0.005 + e])[2], rtol=1e-6)
 
 
