@@ -3,7 +3,8 @@
 - a lone cell in a uniform field <> chi / (1 + N chi), N the centre factor (self term erratum);
 - a sphere of lattice cubes <> the analytic sphere 3 chi / (3 + chi) H0 (first-order convergence
   of the staircase, order asserted);
-- dense LU <> dense GMRES (same system, two solvers);
+- dense LU <> dense GMRES <> FFT-GMRES (same system, three solvers), and the FFT operator <>
+  the dense operator (self-check);
 - Kelvin force on cells <> Maxwell-stress surface integral of the same solution;
 - the soft-iron block near a magnet <> magpylib-material-response (B at points, cell
   polarizations) and magpylib.getFT (force), at equal subdivision.
@@ -71,11 +72,28 @@ def test_lu_and_gmres_agree():
     system = fx.MagneticSystem(sources=[magnet], bodies=[iron, cloud])
     lu = system.solve("dense-lu")
     gm = system.solve("dense-gmres", tolerance=1e-12)
-    assert gm.report["relative_residual"] < 1e-11
-    m_lu, m_gm = lu.magnetization(), gm.magnetization()
-    # residual 1e-12 with condition ~chi: agreement ~1e-9 relative
-    np.testing.assert_allclose(m_gm, m_lu, rtol=0, atol=1e-8 * np.abs(m_lu).max())
+    ff = system.solve("fft", tolerance=1e-12)
+    assert lu.report["method"] == "DenseLu" and gm.report["method"] == "DenseGmres" and ff.report["method"] == "Fft"
+    assert gm.report["relative_residual"] < 1e-11 and ff.report["relative_residual"] < 1e-11
+    m_lu = lu.magnetization()
+    # residual 1e-12 with condition ~chi: agreement ~1e-9 relative (measured 3.5e-12)
+    for other in (gm, ff):
+        np.testing.assert_allclose(other.magnetization(), m_lu, rtol=0, atol=1e-8 * np.abs(m_lu).max())
+    # each solution is its own snapshot: solving again does not change an earlier result
+    assert not np.array_equal(gm.magnetization(), lu.magnetization())
     assert np.all(np.isfinite(lu.magnetization(cloud)))
+
+
+def test_fft_operator_matches_dense_operator():
+    # two lattice bodies of different cell shapes, spheres and cuboids in sets, a magnet
+    magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01, 0.01, 0.01), polarization=(0, 0.2, 1.0))
+    a = fx.SoftBlock(center=(0.001, 0, 0.015), size=(0.01, 0.008, 0.006), chi=999.0, cells=(5, 4, 3))
+    b = fx.SoftBlock(center=(-0.02, 0, 0.0), size=(0.003, 0.012, 0.002), chi=3.0, cells=(3, 7, 2))
+    spheres = fx.ElementSet(np.array([[0.02, 0, 0], [0.021, 0.0004, 0], [0.02, 0.003, 0.001]]), 0.001, 50.0, shape="sphere")
+    system = fx.MagneticSystem(sources=[magnet], bodies=[a, b, spheres])
+    # round-off of the FFT convolution: mumax3 uses 1e-6 as its start-up tolerance; the
+    # transform of this size is good to ~1e-15 (measured 5.6e-16)
+    assert system.check_fast_operator() < 1e-12
 
 
 def maxwell_force(sol, lo, hi, order=32):

@@ -62,7 +62,7 @@ def run_field_case(case: FieldCase, out: str | Path, log=print) -> FieldRun:
     t0 = time.perf_counter()
     system, sources, bodies = build_system(case)
     sol = system.solve(case.solver.method, tolerance=case.solver.tolerance, restart=case.solver.restart,
-                       max_iterations=case.solver.max_iterations) if bodies else mg.MagneticSolution(system, {})
+                       max_iterations=case.solver.max_iterations) if bodies else system.unsolved()
     run.report = dict(sol.report)
     run.report["elements"] = system.n_elements
     run.report["wall_seconds_solve"] = time.perf_counter() - t0

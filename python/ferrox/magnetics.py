@@ -246,32 +246,35 @@ class MagneticSystem:
     def n_elements(self) -> int:
         return self._core.n_elements
 
+    def check_fast_operator(self) -> float:
+        """Max relative difference between the fast and the dense interaction operator on a
+        pseudo-random vector (a self-check; builds the dense matrix, so keep it small)."""
+        return float(self._core.check_fast_operator())
+
     def solve(self, method: str = "auto", *, tolerance: float = 1e-10, restart: int = 200,
               max_iterations: int = 3000) -> "MagneticSolution":
         """Solves for the element magnetizations. ``method``: "auto" (dense LU up to 1500
-        unknowns, dense GMRES above), "dense-lu", "dense-gmres"."""
+        unknowns; above, "fft" when lattice bodies hold at least half the elements, else
+        "dense-gmres"), "dense-lu", "dense-gmres", "fft" (matrix-free GMRES: FFT convolution
+        inside each SoftBlock, dense blocks between bodies). GMRES stops at relative residual
+        ``tolerance``."""
         _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
-        report = self._core.solve(method, tolerance, int(restart), int(max_iterations))
-        return MagneticSolution(self, dict(report))
+        report, state = self._core.solve(method, tolerance, int(restart), int(max_iterations))
+        return MagneticSolution(self, state, dict(report))
 
-    # field of the sources alone (no solve needed)
-    def H(self, points) -> np.ndarray:
-        """H [A/m] of the sources alone (bodies unmagnetized)."""
-        p, single = _points("points", points)
-        out = _core.System()
-        for s in self.sources:
-            s._add(out)
-        if np.any(self.applied_H != 0):
-            out.add_uniform_field(self.applied_H)
-        h = out.h(p)
-        return h[0] if single else h
+    def unsolved(self) -> "MagneticSolution":
+        """The fields of the sources alone, every body unmagnetized."""
+        return MagneticSolution(self, self._core.unsolved(), {})
+
 
 
 @dataclass
 class MagneticSolution:
-    """The solved system. Field evaluation anywhere; per-body magnetization, force, torque."""
+    """A solved system (an immutable snapshot). Field evaluation anywhere; per-body
+    magnetization, force, torque. ``report``: method, iterations, residual, timings."""
 
     system: MagneticSystem
+    state: object
     report: dict = field(default_factory=dict)
 
     def _body(self, body) -> tuple[int, int, int]:
@@ -284,25 +287,25 @@ class MagneticSolution:
     def H(self, points) -> np.ndarray:
         """H [A/m] at ``points`` (n, 3) [m] -> (n, 3)."""
         p, single = _points("points", points)
-        h = self.system._core.h(p)
+        h = self.state.h(p)
         return h[0] if single else h
 
     def B(self, points) -> np.ndarray:
         """B [T] at ``points`` (n, 3) [m] -> (n, 3). On a face of a magnet or cell, the mean of
         the two one-sided limits."""
         p, single = _points("points", points)
-        b = self.system._core.b(p)
+        b = self.state.b(p)
         return b[0] if single else b
 
     def gradient(self, points) -> np.ndarray:
         """dH_i/dx_k [A/m^2] at ``points`` -> (n, 3, 3), index [n, i, k]."""
         p, single = _points("points", points)
-        g = self.system._core.gradient(p)
+        g = self.state.gradient(p)
         return g[0] if single else g
 
     def magnetization(self, body=None) -> np.ndarray:
         """M [A/m] of the body's elements (cells, 3), or of all elements."""
-        m = self.system._core.magnetization()
+        m = self.state.magnetization()
         if body is None:
             return m
         _, a, b = self._body(body)
@@ -313,14 +316,14 @@ class MagneticSolution:
         return MU0 * self.magnetization(body)
 
     def element_centers(self, body=None) -> np.ndarray:
-        c = self.system._core.element_centers
+        c = self.state.element_centers
         if body is None:
             return c
         _, a, b = self._body(body)
         return c[a:b]
 
     def element_sizes(self, body=None) -> np.ndarray:
-        s = self.system._core.element_sizes
+        s = self.state.element_sizes
         if body is None:
             return s
         _, a, b = self._body(body)
@@ -330,7 +333,7 @@ class MagneticSolution:
         """Per-element force [N] and torque about ``about`` [N m] on ``body`` from everything
         outside it (Kelvin force mu0 V (M . grad) H_ext at each element centre)."""
         idx, _, _ = self._body(body)
-        return self.system._core.element_wrenches(idx, _vec3("about", about))
+        return self.state.element_wrenches(idx, _vec3("about", about))
 
     def force(self, body) -> np.ndarray:
         """Net magnetic force [N] on ``body``."""

@@ -5,6 +5,7 @@
 //! interaction equations and [`kernels`] for the closed-form element fields.
 
 pub mod elements;
+pub mod fft;
 pub mod kernels;
 pub mod sources;
 pub mod system;

@@ -24,6 +24,9 @@ pub enum Method {
     DenseLu,
     /// Dense matrix, restarted GMRES with a 3x3 block-Jacobi preconditioner.
     DenseGmres,
+    /// Matrix-free GMRES: FFT convolution within each lattice body (blocks), dense blocks
+    /// for every other pair of bodies; same preconditioner.
+    Fft,
 }
 
 /// Above this many unknowns `Auto` switches from LU (O(n^3)) to GMRES (O(n^2) per iteration).
@@ -315,6 +318,7 @@ impl MagneticSystem {
         let dim = 3 * n;
         let method = match opts.method {
             Method::Auto if dim <= AUTO_LU_MAX_UNKNOWNS => Method::DenseLu,
+            Method::Auto if 2 * self.lattice_elements() >= n => Method::Fft,
             Method::Auto => Method::DenseGmres,
             m => m,
         };
@@ -323,29 +327,38 @@ impl MagneticSystem {
             return Ok(Solution { system: self, m: vec![], report });
         }
         let t0 = std::time::Instant::now();
-        let a = self.assemble_dense();
         let b = self.rhs();
-        let assembly_seconds = t0.elapsed().as_secs_f64();
-        let t1 = std::time::Instant::now();
-        let (x, iterations, rel) = match method {
+        let (x, iterations, rel, assembly_seconds) = match method {
             Method::DenseLu => {
+                let a = self.assemble_dense();
+                let ta = t0.elapsed().as_secs_f64();
                 let x = dense_lu_solve(&a, &b, dim)?;
-                let rel = relative_residual(&a, &x, &b, dim);
-                (x, 1, rel)
+                let rel = relative_residual(&DenseOp { a: &a, dim }, &x, &b);
+                (x, 1, rel, ta)
             }
             Method::DenseGmres => {
+                let a = self.assemble_dense();
+                let ta = t0.elapsed().as_secs_f64();
                 let op = DenseOp { a: &a, dim };
-                let pre = BlockJacobi::new(&a, dim)?;
+                let pre = BlockJacobi::new(self)?;
                 let mut x = vec![0.0; dim];
                 let rep = gmres(&op, &pre, &b, &mut x, &opts.gmres)?;
-                (x, rep.iterations, rep.relative_residual)
+                (x, rep.iterations, rep.relative_residual, ta)
+            }
+            Method::Fft => {
+                let op = BlockOperator::new(self);
+                let ta = t0.elapsed().as_secs_f64();
+                let pre = BlockJacobi::new(self)?;
+                let mut x = vec![0.0; dim];
+                let rep = gmres(&op, &pre, &b, &mut x, &opts.gmres)?;
+                (x, rep.iterations, rep.relative_residual, ta)
             }
             Method::Auto => unreachable!(),
         };
         if x.iter().any(|v| !v.is_finite()) {
             return Err(FerroxError::Numerical { context: "magnetic solve".into(), detail: "non-finite magnetization".into() });
         }
-        let solve_seconds = t1.elapsed().as_secs_f64();
+        let solve_seconds = t0.elapsed().as_secs_f64() - assembly_seconds;
         let m = x.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
         Ok(Solution {
             system: self,
@@ -434,9 +447,8 @@ fn dense_lu_solve(a: &[f64], b: &[f64], dim: usize) -> Result<Vec<f64>> {
     Ok((0..dim).map(|i| x[(i, 0)]).collect())
 }
 
-fn relative_residual(a: &[f64], x: &[f64], b: &[f64], dim: usize) -> f64 {
-    let op = DenseOp { a, dim };
-    let mut r = vec![0.0; dim];
+fn relative_residual<A: LinearOperator>(op: &A, x: &[f64], b: &[f64]) -> f64 {
+    let mut r = vec![0.0; op.dim()];
     op.apply(x, &mut r);
     let num: f64 = r.iter().zip(b).map(|(ri, bi)| (ri - bi) * (ri - bi)).sum::<f64>().sqrt();
     let den: f64 = b.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -480,22 +492,135 @@ impl LinearOperator for DenseOp<'_> {
     }
 }
 
+/// The interaction operator `x -> x + chi (N x)` without the full dense matrix: each lattice
+/// body's self-interaction by FFT convolution, every other pair of bodies by a stored dense
+/// block (`3 n_a x 3 n_b`, row-major).
+pub struct BlockOperator<'a> {
+    sys: &'a MagneticSystem,
+    lattices: Vec<(usize, usize, crate::fft::LatticeConvolution)>,
+    dense: Vec<(std::ops::Range<usize>, std::ops::Range<usize>, Vec<f64>)>,
+}
+
+impl<'a> BlockOperator<'a> {
+    pub fn new(sys: &'a MagneticSystem) -> Self {
+        let el = &sys.elements;
+        let mut lattices = Vec::new();
+        let mut dense = Vec::new();
+        for (a, ba) in el.bodies.iter().enumerate() {
+            for (b, bb) in el.bodies.iter().enumerate() {
+                if a == b {
+                    if let Some(lat) = ba.lattice {
+                        lattices.push((ba.start, ba.end, crate::fft::LatticeConvolution::new(&lat, el.half[ba.start])));
+                        continue;
+                    }
+                }
+                let (rows, cols) = (ba.start..ba.end, bb.start..bb.end);
+                let nc = cols.len();
+                let mut blk = vec![0.0f64; 9 * rows.len() * nc];
+                blk.par_chunks_mut(9 * nc).enumerate().for_each(|(r, out)| {
+                    let xi = el.centers[rows.start + r];
+                    for (c, j) in cols.clone().enumerate() {
+                        let t = el.tensor(j, xi);
+                        let m = [[t[0], t[3], t[4]], [t[3], t[1], t[5]], [t[4], t[5], t[2]]];
+                        for rr in 0..3 {
+                            out[rr * 3 * nc + 3 * c..rr * 3 * nc + 3 * c + 3].copy_from_slice(&m[rr]);
+                        }
+                    }
+                });
+                dense.push((rows, cols, blk));
+            }
+        }
+        BlockOperator { sys, lattices, dense }
+    }
+
+    /// `N x` as rows (no identity, no chi).
+    pub fn demag_field(&self, x: &[f64]) -> Vec<[f64; 3]> {
+        let n = self.sys.elements.len();
+        let xr: &[[f64; 3]] = x.as_chunks::<3>().0;
+        let mut h = vec![[0.0f64; 3]; n];
+        for (start, end, conv) in &self.lattices {
+            let mut part = vec![[0.0f64; 3]; end - start];
+            conv.apply(&xr[*start..*end], &mut part);
+            h[*start..*end].iter_mut().zip(&part).for_each(|(a, b)| {
+                a[0] += b[0];
+                a[1] += b[1];
+                a[2] += b[2];
+            });
+        }
+        for (rows, cols, blk) in &self.dense {
+            let nc3 = 3 * cols.len();
+            let xs = &x[3 * cols.start..3 * cols.end];
+            h[rows.clone()].par_iter_mut().enumerate().for_each(|(r, hr)| {
+                for d in 0..3 {
+                    let row = &blk[(3 * r + d) * nc3..(3 * r + d + 1) * nc3];
+                    hr[d] += row.iter().zip(xs).map(|(a, b)| a * b).sum::<f64>();
+                }
+            });
+        }
+        h
+    }
+}
+
+impl LinearOperator for BlockOperator<'_> {
+    fn dim(&self) -> usize {
+        3 * self.sys.elements.len()
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        let h = self.demag_field(x);
+        let chi = &self.sys.elements.chi;
+        y.par_chunks_mut(3).enumerate().for_each(|(i, yi)| {
+            for d in 0..3 {
+                yi[d] = x[3 * i + d] + chi[i] * h[i][d];
+            }
+        });
+    }
+}
+
+impl MagneticSystem {
+    /// Number of elements that belong to lattice bodies.
+    pub fn lattice_elements(&self) -> usize {
+        self.elements.bodies.iter().filter(|b| b.lattice.is_some()).map(|b| b.end - b.start).sum()
+    }
+
+    /// Self-check of the fast operator: max |A_fast x - A_dense x| / max |A_dense x| for a
+    /// deterministic pseudo-random `x` (mumax3 does the same at start-up).
+    pub fn check_fast_operator(&self) -> f64 {
+        let dim = 3 * self.elements.len();
+        let mut s = 12345u64;
+        let x: Vec<f64> = (0..dim)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+            })
+            .collect();
+        let a = self.assemble_dense();
+        let mut yd = vec![0.0; dim];
+        DenseOp { a: &a, dim }.apply(&x, &mut yd);
+        let mut yf = vec![0.0; dim];
+        BlockOperator::new(self).apply(&x, &mut yf);
+        let scale = yd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        yd.iter().zip(&yf).fold(0.0f64, |m, (a, b)| m.max((a - b).abs())) / scale
+    }
+}
+
 /// Inverse of each 3x3 diagonal block (an element's self-interaction `I + chi N_ii`).
 struct BlockJacobi {
     inv: Vec<Mat3>,
 }
 
 impl BlockJacobi {
-    fn new(a: &[f64], dim: usize) -> Result<Self> {
-        let n = dim / 3;
-        let inv = (0..n)
+    fn new(sys: &MagneticSystem) -> Result<Self> {
+        let el = &sys.elements;
+        let inv = (0..el.len())
+            .into_par_iter()
             .map(|i| {
-                let mut blk = [[0.0; 3]; 3];
-                for r in 0..3 {
-                    for c in 0..3 {
-                        blk[r][c] = a[(3 * i + r) * dim + 3 * i + c];
-                    }
-                }
+                let t = el.tensor(i, el.centers[i]);
+                let chi = el.chi[i];
+                let blk = [
+                    [1.0 + chi * t[0], chi * t[3], chi * t[4]],
+                    [chi * t[3], 1.0 + chi * t[1], chi * t[5]],
+                    [chi * t[4], chi * t[5], 1.0 + chi * t[2]],
+                ];
                 inverse(&blk).ok_or_else(|| FerroxError::Numerical {
                     context: "block-Jacobi preconditioner".into(),
                     detail: format!("singular self-interaction block of element {i}"),

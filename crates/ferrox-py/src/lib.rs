@@ -10,6 +10,7 @@ use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use std::sync::Arc;
 
 create_exception!(_core, SolverError, PyException, "A solver failed (did not converge, or a numerical failure).");
 
@@ -142,21 +143,17 @@ fn boxes_out<'py>(
     (out3(py, centers), out3(py, sizes), out33(py, rots), out3(py, js))
 }
 
-/// A magnetic system under construction, then solved. Python's `ferrox.MagneticSystem`
-/// drives it; magnetizations cross as M [A/m].
+/// A magnetic system under construction. Python's `ferrox.MagneticSystem` drives it;
+/// `solve()` returns a [`Solved`] snapshot, so later solves never change earlier results.
 #[pyclass(module = "ferrox._core")]
 struct System {
     sources: Vec<mag::Source>,
     elements: mag::Elements,
-    m: Option<Vec<[f64; 3]>>,
 }
 
 impl System {
     fn system(&self) -> mag::MagneticSystem {
         mag::MagneticSystem { sources: self.sources.clone(), elements: self.elements.clone() }
-    }
-    fn solved(&self) -> PyResult<&Vec<[f64; 3]>> {
-        self.m.as_ref().ok_or_else(|| PyValueError::new_err("the system has not been solved yet: call solve() first"))
     }
 }
 
@@ -164,7 +161,7 @@ impl System {
 impl System {
     #[new]
     fn new() -> Self {
-        System { sources: vec![], elements: mag::Elements::default(), m: None }
+        System { sources: vec![], elements: mag::Elements::default() }
     }
 
     #[pyo3(signature = (center, size, polarization, rotation=None))]
@@ -172,14 +169,12 @@ impl System {
         let m = mag::CuboidMagnet::new(vec3("center", &center)?, vec3("size", &size)?, vec3("polarization", &polarization)?, mat3("rotation", rotation)?)
             .map_err(to_py)?;
         self.sources.push(mag::Source::Cuboid(m));
-        self.m = None;
         Ok(())
     }
 
     fn add_sphere_magnet(&mut self, center: PyReadonlyArray1<f64>, radius: f64, polarization: PyReadonlyArray1<f64>) -> PyResult<()> {
         let m = mag::SphereMagnet::new(vec3("center", &center)?, radius, vec3("polarization", &polarization)?).map_err(to_py)?;
         self.sources.push(mag::Source::Sphere(m));
-        self.m = None;
         Ok(())
     }
 
@@ -188,7 +183,6 @@ impl System {
         let c = mag::BoxConductor::new(vec3("center", &center)?, vec3("size", &size)?, vec3("current_density", &current_density)?, mat3("rotation", rotation)?)
             .map_err(to_py)?;
         self.sources.push(mag::Source::Conductor(c));
-        self.m = None;
         Ok(())
     }
 
@@ -196,12 +190,10 @@ impl System {
         let h = vec3("applied_H", &h)?;
         ferrox_core::error::check_finite3("applied_H", h).map_err(to_py)?;
         self.sources.push(mag::Source::Uniform(h));
-        self.m = None;
         Ok(())
     }
 
     fn add_block(&mut self, name: &str, center: PyReadonlyArray1<f64>, size: PyReadonlyArray1<f64>, chi: f64, cells: (usize, usize, usize)) -> PyResult<usize> {
-        self.m = None;
         self.elements.add_block(name, vec3("center", &center)?, vec3("size", &size)?, chi, [cells.0, cells.1, cells.2]).map_err(to_py)
     }
 
@@ -215,13 +207,18 @@ impl System {
         let c = rows3("centers", &centers)?;
         let s = rows3("sizes", &sizes)?;
         let chi: Vec<f64> = chi.as_array().to_vec();
-        self.m = None;
         self.elements.add_set(name, &c, &s, &chi, shape).map_err(to_py)
     }
 
     fn validate(&self, py: Python<'_>) -> PyResult<()> {
         let sys = self.system();
         py.allow_threads(|| sys.validate()).map_err(to_py)
+    }
+
+    /// Max relative difference of the fast (FFT + blocks) operator against the dense one.
+    fn check_fast_operator(&self, py: Python<'_>) -> f64 {
+        let sys = self.system();
+        py.allow_threads(|| sys.check_fast_operator())
     }
 
     #[getter]
@@ -235,30 +232,20 @@ impl System {
         self.elements.bodies.iter().map(|b| (b.start, b.end)).collect()
     }
 
-    #[getter]
-    fn element_centers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        out3(py, self.elements.centers.clone())
-    }
-
-    #[getter]
-    fn element_sizes<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        out3(py, self.elements.half.iter().map(|h| [2.0 * h[0], 2.0 * h[1], 2.0 * h[2]]).collect())
-    }
-
-    /// Solves; returns a report dict. `method`: "auto", "dense-lu" or "dense-gmres".
+    /// Solves; returns (report dict, Solved). `method`: "auto", "dense-lu", "dense-gmres", "fft".
     #[pyo3(signature = (method="auto", tolerance=1e-10, restart=200, max_iterations=3000))]
-    fn solve<'py>(&mut self, py: Python<'py>, method: &str, tolerance: f64, restart: usize, max_iterations: usize) -> PyResult<Bound<'py, PyDict>> {
+    fn solve<'py>(&self, py: Python<'py>, method: &str, tolerance: f64, restart: usize, max_iterations: usize) -> PyResult<(Bound<'py, PyDict>, Solved)> {
         let method = match method {
             "auto" => mag::Method::Auto,
             "dense-lu" | "lu" => mag::Method::DenseLu,
             "dense-gmres" | "gmres" => mag::Method::DenseGmres,
-            other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense-lu', 'dense-gmres'"))),
+            "fft" => mag::Method::Fft,
+            other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense-lu', 'dense-gmres', 'fft'"))),
         };
         let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations } };
         opts.gmres.validate().map_err(to_py)?;
-        let sys = self.system();
+        let sys = Arc::new(self.system());
         let (m, report) = py.allow_threads(|| sys.solve(&opts).map(|s| (s.m, s.report))).map_err(to_py)?;
-        self.m = Some(m);
         let d = PyDict::new(py);
         d.set_item("method", format!("{:?}", report.method))?;
         d.set_item("unknowns", report.unknowns)?;
@@ -266,61 +253,85 @@ impl System {
         d.set_item("relative_residual", report.relative_residual)?;
         d.set_item("assembly_seconds", report.assembly_seconds)?;
         d.set_item("solve_seconds", report.solve_seconds)?;
-        Ok(d)
+        Ok((d, Solved { sys, m }))
     }
 
-    /// Sets element magnetizations M [A/m] directly (n, 3), e.g. from a checkpoint.
-    fn set_magnetization(&mut self, m: PyReadonlyArray2<f64>) -> PyResult<()> {
+    /// The system with every element unmagnetized (fields of the sources alone).
+    fn unsolved(&self) -> Solved {
+        let sys = Arc::new(self.system());
+        let n = sys.elements.len();
+        Solved { sys, m: vec![[0.0; 3]; n] }
+    }
+
+    /// A solved state from given element magnetizations M [A/m] (n, 3), e.g. a checkpoint.
+    fn with_magnetization(&self, m: PyReadonlyArray2<f64>) -> PyResult<Solved> {
         let m = rows3("magnetization", &m)?;
         if m.len() != self.elements.len() {
             return Err(PyValueError::new_err(format!("invalid magnetization: {} rows, expected {}", m.len(), self.elements.len())));
         }
-        self.m = Some(m);
-        Ok(())
+        Ok(Solved { sys: Arc::new(self.system()), m })
+    }
+}
+
+/// An immutable solved state: the system and its element magnetizations M [A/m].
+#[pyclass(module = "ferrox._core", frozen)]
+struct Solved {
+    sys: Arc<mag::MagneticSystem>,
+    m: Vec<[f64; 3]>,
+}
+
+#[pymethods]
+impl Solved {
+    /// M [A/m] of all elements (n, 3).
+    fn magnetization<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.m.clone())
     }
 
-    /// M [A/m] of all elements (n, 3).
-    fn magnetization<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        Ok(out3(py, self.solved()?.clone()))
+    #[getter]
+    fn element_centers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sys.elements.centers.clone())
+    }
+
+    #[getter]
+    fn element_sizes<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sys.elements.half.iter().map(|h| [2.0 * h[0], 2.0 * h[1], 2.0 * h[2]]).collect())
     }
 
     /// H [A/m] at points (n, 3).
     fn h<'py>(&self, py: Python<'py>, points: PyReadonlyArray2<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let p = rows3("points", &points)?;
-        let sys = self.system();
-        let m = self.m.clone().unwrap_or_else(|| vec![[0.0; 3]; sys.elements.len()]);
-        let out = py.allow_threads(|| mag::Solution::from_magnetization(&sys, m).h(&p));
+        let out = py.allow_threads(|| self.solution().h(&p));
         Ok(out3(py, out))
     }
 
     /// B [T] at points (n, 3).
     fn b<'py>(&self, py: Python<'py>, points: PyReadonlyArray2<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let p = rows3("points", &points)?;
-        let sys = self.system();
-        let m = self.m.clone().unwrap_or_else(|| vec![[0.0; 3]; sys.elements.len()]);
-        let out = py.allow_threads(|| mag::Solution::from_magnetization(&sys, m).b(&p));
+        let out = py.allow_threads(|| self.solution().b(&p));
         Ok(out3(py, out))
     }
 
     /// dH_i/dx_k [A/m^2] at points (n, 3, 3).
     fn gradient<'py>(&self, py: Python<'py>, points: PyReadonlyArray2<f64>) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let p = rows3("points", &points)?;
-        let sys = self.system();
-        let m = self.m.clone().unwrap_or_else(|| vec![[0.0; 3]; sys.elements.len()]);
-        let out = py.allow_threads(|| mag::Solution::from_magnetization(&sys, m).gradient(&p));
+        let out = py.allow_threads(|| self.solution().gradient(&p));
         Ok(out33(py, out))
     }
 
     /// Per-element (force (n,3) [N], torque (n,3) [N m]) of body `body` about `about`.
     fn element_wrenches<'py>(&self, py: Python<'py>, body: usize, about: PyReadonlyArray1<f64>) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
-        if body >= self.elements.bodies.len() {
-            return Err(PyValueError::new_err(format!("invalid body = {body}: {} bodies", self.elements.bodies.len())));
+        if body >= self.sys.elements.bodies.len() {
+            return Err(PyValueError::new_err(format!("invalid body = {body}: {} bodies", self.sys.elements.bodies.len())));
         }
         let a = vec3("about", &about)?;
-        let sys = self.system();
-        let m = self.solved()?.clone();
-        let w = py.allow_threads(|| mag::Solution::from_magnetization(&sys, m).element_wrenches(body, a));
+        let w = py.allow_threads(|| self.solution().element_wrenches(body, a));
         Ok((out3(py, w.iter().map(|e| e.force).collect()), out3(py, w.iter().map(|e| e.torque).collect())))
+    }
+}
+
+impl Solved {
+    fn solution(&self) -> mag::Solution<'_> {
+        mag::Solution::from_magnetization(&self.sys, self.m.clone())
     }
 }
 
@@ -331,6 +342,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rectangular_coil_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(circular_coil_boxes, m)?)?;
     m.add_class::<System>()?;
+    m.add_class::<Solved>()?;
     m.add("SolverError", m.py().get_type::<SolverError>())?;
     m.add("MU0", mag::MU0)?;
     Ok(())

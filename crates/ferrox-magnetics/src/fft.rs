@@ -1,0 +1,231 @@
+//! FFT convolution of a lattice of identical cuboid cells with the cuboid demagnetizing
+//! kernel: the interaction `h_i = sum_j N(x_i - x_j) m_j` of an `nx x ny x nz` lattice is a
+//! discrete convolution (translation invariance), evaluated in O(N log N) by zero-padding to
+//! `2nx x 2ny x 2nz` and multiplying spectra (as in mumax3 and OOMMF). The kernel spectrum is
+//! computed once per lattice geometry.
+//!
+//! The 3-D real transform is composed here from the 1-D plans of `realfft` (x, real to
+//! complex) and `rustfft` (y and z, complex), because neither crate offers a multi-dimensional
+//! transform; lines are transformed in parallel with rayon.
+
+use crate::elements::Lattice;
+use crate::kernels::cuboid;
+use rayon::prelude::*;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use rustfft::num_complex::Complex64;
+use rustfft::{Fft, FftPlanner};
+use std::sync::Arc;
+
+/// A forward/backward 3-D real FFT pair of fixed padded size.
+struct Fft3 {
+    p: [usize; 3],
+    cx: usize,
+    r2c: Arc<dyn RealToComplex<f64>>,
+    c2r: Arc<dyn ComplexToReal<f64>>,
+    fy: Arc<dyn Fft<f64>>,
+    iy: Arc<dyn Fft<f64>>,
+    fz: Arc<dyn Fft<f64>>,
+    iz: Arc<dyn Fft<f64>>,
+}
+
+impl Fft3 {
+    fn new(p: [usize; 3]) -> Self {
+        let mut rp = RealFftPlanner::<f64>::new();
+        let mut cp = FftPlanner::<f64>::new();
+        Fft3 {
+            p,
+            cx: p[0] / 2 + 1,
+            r2c: rp.plan_fft_forward(p[0]),
+            c2r: rp.plan_fft_inverse(p[0]),
+            fy: cp.plan_fft_forward(p[1]),
+            iy: cp.plan_fft_inverse(p[1]),
+            fz: cp.plan_fft_forward(p[2]),
+            iz: cp.plan_fft_inverse(p[2]),
+        }
+    }
+
+    fn spectrum_len(&self) -> usize {
+        self.cx * self.p[1] * self.p[2]
+    }
+
+    /// Transforms along y then z (or z then y for `inverse`) in place, on a complex array of
+    /// shape (cx, py, pz), x fastest.
+    fn yz(&self, data: &mut [Complex64], inverse: bool) {
+        let [_, py, pz] = self.p;
+        let cx = self.cx;
+        let (fy, fz) = if inverse { (&self.iy, &self.iz) } else { (&self.fy, &self.fz) };
+        let along_y = |data: &mut [Complex64]| {
+            // each z-plane is contiguous (cx * py); lines along y have stride cx
+            data.par_chunks_mut(cx * py).for_each(|plane| {
+                let mut line = vec![Complex64::new(0.0, 0.0); py];
+                let mut scratch = vec![Complex64::new(0.0, 0.0); fy.get_inplace_scratch_len()];
+                for kx in 0..cx {
+                    for iy in 0..py {
+                        line[iy] = plane[kx + cx * iy];
+                    }
+                    fy.process_with_scratch(&mut line, &mut scratch);
+                    for iy in 0..py {
+                        plane[kx + cx * iy] = line[iy];
+                    }
+                }
+            });
+        };
+        let along_z = |data: &mut [Complex64]| {
+            // lines along z have stride cx * py; gather per (kx, iy) column, in parallel over iy
+            let stride = cx * py;
+            let cols: Vec<Vec<Complex64>> = (0..stride)
+                .into_par_iter()
+                .map(|c| {
+                    let mut line: Vec<Complex64> = (0..pz).map(|iz| data[c + stride * iz]).collect();
+                    let mut scratch = vec![Complex64::new(0.0, 0.0); fz.get_inplace_scratch_len()];
+                    fz.process_with_scratch(&mut line, &mut scratch);
+                    line
+                })
+                .collect();
+            for (c, line) in cols.into_iter().enumerate() {
+                for iz in 0..pz {
+                    data[c + stride * iz] = line[iz];
+                }
+            }
+        };
+        if inverse {
+            along_z(data);
+            along_y(data);
+        } else {
+            along_y(data);
+            along_z(data);
+        }
+    }
+
+    /// Real (px, py, pz) -> complex (cx, py, pz).
+    fn forward(&self, real: &mut [f64], out: &mut [Complex64]) {
+        let [px, _, _] = self.p;
+        let cx = self.cx;
+        real.par_chunks_mut(px).zip(out.par_chunks_mut(cx)).for_each(|(r, c)| {
+            let mut scratch = self.r2c.make_scratch_vec();
+            self.r2c.process_with_scratch(r, c, &mut scratch).expect("r2c length");
+        });
+        self.yz(out, false);
+    }
+
+    /// Complex (cx, py, pz) -> real (px, py, pz), unnormalized (times px py pz).
+    fn inverse(&self, spec: &mut [Complex64], real: &mut [f64]) {
+        let [px, _, _] = self.p;
+        let cx = self.cx;
+        self.yz(spec, true);
+        spec.par_chunks_mut(cx).zip(real.par_chunks_mut(px)).for_each(|(c, r)| {
+            // the DC and Nyquist bins of a real signal's spectrum have zero imaginary parts;
+            // rounding leaves ~1e-17 there, which realfft rejects, so clear it
+            c[0].im = 0.0;
+            if px % 2 == 0 {
+                c[cx - 1].im = 0.0;
+            }
+            let mut scratch = self.c2r.make_scratch_vec();
+            self.c2r.process_with_scratch(c, r, &mut scratch).expect("c2r length");
+        });
+    }
+}
+
+/// The demagnetizing-field convolution of one lattice: `apply` maps cell magnetizations to
+/// `sum_j N(x_i - x_j) m_j` (self term included).
+pub struct LatticeConvolution {
+    pub dims: [usize; 3],
+    fft: Fft3,
+    /// Kernel spectra of the 6 tensor components (xx, yy, zz, xy, xz, yz), pre-scaled by the
+    /// inverse transform's 1/(px py pz).
+    kernel: Vec<Vec<Complex64>>,
+}
+
+impl LatticeConvolution {
+    pub fn new(lat: &Lattice, half: [f64; 3]) -> Self {
+        let [nx, ny, nz] = lat.dims;
+        let p = [2 * nx, 2 * ny, 2 * nz];
+        let fft = Fft3::new(p);
+        let total = p[0] * p[1] * p[2];
+        // kernel at every padded index: offset d in [-(n-1), n-1] stored at d mod p; the
+        // offset +-n (index n) never occurs and stays 0
+        let signed = |i: usize, n: usize, pd: usize| -> Option<f64> {
+            if i < n {
+                Some(i as f64)
+            } else if i > pd - n {
+                Some(i as f64 - pd as f64)
+            } else {
+                None
+            }
+        };
+        let tensors: Vec<[f64; 6]> = (0..total)
+            .into_par_iter()
+            .map(|idx| {
+                let ix = idx % p[0];
+                let iy = (idx / p[0]) % p[1];
+                let iz = idx / (p[0] * p[1]);
+                match (signed(ix, nx, p[0]), signed(iy, ny, p[1]), signed(iz, nz, p[2])) {
+                    (Some(dx), Some(dy), Some(dz)) => {
+                        cuboid::demag_tensor([dx * lat.spacing[0], dy * lat.spacing[1], dz * lat.spacing[2]], half)
+                    }
+                    _ => [0.0; 6],
+                }
+            })
+            .collect();
+        let scale = 1.0 / total as f64;
+        let kernel = (0..6)
+            .map(|c| {
+                let mut real: Vec<f64> = tensors.iter().map(|t| t[c] * scale).collect();
+                let mut spec = vec![Complex64::new(0.0, 0.0); fft.spectrum_len()];
+                fft.forward(&mut real, &mut spec);
+                spec
+            })
+            .collect();
+        LatticeConvolution { dims: lat.dims, fft, kernel }
+    }
+
+    /// `h = N * m` for the lattice's cells (x fastest), `m` and `h` as (cells, 3) rows.
+    pub fn apply(&self, m: &[[f64; 3]], h: &mut [[f64; 3]]) {
+        let [nx, ny, nz] = self.dims;
+        let p = self.fft.p;
+        let total = p[0] * p[1] * p[2];
+        let slen = self.fft.spectrum_len();
+        let mut spec: Vec<Vec<Complex64>> = (0..3)
+            .into_par_iter()
+            .map(|c| {
+                let mut real = vec![0.0f64; total];
+                for iz in 0..nz {
+                    for iy in 0..ny {
+                        for ix in 0..nx {
+                            real[ix + p[0] * (iy + p[1] * iz)] = m[ix + nx * (iy + ny * iz)][c];
+                        }
+                    }
+                }
+                let mut s = vec![Complex64::new(0.0, 0.0); slen];
+                self.fft.forward(&mut real, &mut s);
+                s
+            })
+            .collect();
+        // H_a = sum_b K_ab M_b, per frequency
+        let k = &self.kernel;
+        let (s0, rest) = spec.split_at_mut(1);
+        let (s1, s2) = rest.split_at_mut(1);
+        s0[0].par_iter_mut().zip(s1[0].par_iter_mut()).zip(s2[0].par_iter_mut()).enumerate().for_each(|(f, ((a, b), c))| {
+            let (mx, my, mz) = (*a, *b, *c);
+            *a = k[0][f] * mx + k[3][f] * my + k[4][f] * mz;
+            *b = k[3][f] * mx + k[1][f] * my + k[5][f] * mz;
+            *c = k[4][f] * mx + k[5][f] * my + k[2][f] * mz;
+        });
+        let outs: Vec<Vec<f64>> = spec
+            .par_iter_mut()
+            .map(|s| {
+                let mut real = vec![0.0f64; total];
+                self.fft.inverse(s, &mut real);
+                real
+            })
+            .collect();
+        h.par_chunks_mut(nx).enumerate().for_each(|(row, hs)| {
+            let iy = row % ny;
+            let iz = row / ny;
+            for (ix, hv) in hs.iter_mut().enumerate() {
+                let idx = ix + p[0] * (iy + p[1] * iz);
+                *hv = [outs[0][idx], outs[1][idx], outs[2][idx]];
+            }
+        });
+    }
+}
