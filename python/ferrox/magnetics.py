@@ -153,12 +153,17 @@ class CircularCoil(_Coil):
 
 class SoftBlock:
     """A cuboid of linear soft material (susceptibility ``chi``, mu_r = 1 + chi) split into
-    ``cells = (nx, ny, nz)`` equal cells."""
+    ``cells = (nx, ny, nz)`` equal cells. ``chi`` is one value or an array of shape
+    (nx, ny, nz) (index [i, j, k] along x, y, z); cells with chi = 0 are empty, so a block can
+    hold any shape built of its cells and still use the lattice (FFT) solver."""
 
     def __init__(self, center, size, chi, cells=(1, 1, 1), name: str | None = None):
         self.center = _vec3("center", center)
         self.size = _vec3("size", size, positive=True)
-        self.chi = _scalar("chi", chi, lo=-1.0, lo_open=True)
+        if np.ndim(chi) == 0:
+            self.chi = _scalar("chi", chi, lo=-1.0, lo_open=True)
+        else:
+            self.chi = np.asarray(chi, dtype=np.float64)
         try:
             cells = tuple(int(c) for c in cells)
         except (TypeError, ValueError):
@@ -166,6 +171,13 @@ class SoftBlock:
         if len(cells) != 3 or any(c < 1 for c in cells):
             raise ValueError(f"invalid cells = {cells!r}: expected three integers >= 1")
         self.cells = cells
+        if isinstance(self.chi, np.ndarray):
+            if self.chi.shape != cells:
+                raise ValueError(f"invalid chi: shape {self.chi.shape}, expected a scalar or shape {cells} (cells)")
+            bad = ~(np.isfinite(self.chi) & (self.chi > -1))
+            if bad.any():
+                idx = tuple(int(v) for v in np.argwhere(bad)[0])
+                raise ValueError(f"invalid chi{list(idx)} = {self.chi[idx]}: must be finite and > -1")
         self.name = name or "block"
 
     @property
@@ -173,7 +185,10 @@ class SoftBlock:
         return self.cells[0] * self.cells[1] * self.cells[2]
 
     def _add(self, core) -> int:
-        return core.add_block(self.name, self.center, self.size, self.chi, self.cells)
+        chi = np.atleast_1d(np.asarray(self.chi, dtype=np.float64))
+        # (nx, ny, nz) indexed [i, j, k] -> x-fastest flat order
+        flat = np.ascontiguousarray(chi.transpose(2, 1, 0).ravel()) if chi.ndim == 3 else chi
+        return core.add_block(self.name, self.center, self.size, flat, self.cells)
 
 
 class ElementSet:

@@ -58,17 +58,25 @@ impl Elements {
         self.centers.is_empty()
     }
 
-    /// A cuboid block `size` centred at `center`, split into `cells` cells.
-    pub fn add_block(&mut self, name: &str, center: Vec3, size: Vec3, chi: f64, cells: [usize; 3]) -> Result<usize> {
+    /// A cuboid block `size` centred at `center`, split into `cells` cells (x fastest), with
+    /// one susceptibility for all cells (`chi.len() == 1`) or one per cell. A cell with
+    /// chi = 0 is empty space, so a block can hold any lattice-aligned shape.
+    pub fn add_block(&mut self, name: &str, center: Vec3, size: Vec3, chi: &[f64], cells: [usize; 3]) -> Result<usize> {
         ferrox_core::error::check_finite3("center", center)?;
         ferrox_core::error::check_positive3("size", size)?;
-        check_chi(chi, 0)?;
         if cells.iter().any(|&c| c == 0) {
             return Err(FerroxError::invalid("cells", format!("{cells:?}"), "all counts >= 1"));
         }
         let total = cells[0].checked_mul(cells[1]).and_then(|v| v.checked_mul(cells[2]));
         if total.is_none_or(|t| t > 50_000_000) {
             return Err(FerroxError::invalid("cells", format!("{cells:?}"), "at most 5e7 cells in all"));
+        }
+        let total = total.unwrap_or(0);
+        if chi.len() != 1 && chi.len() != total {
+            return Err(FerroxError::invalid("chi", format!("{} values", chi.len()), format!("1 or {total} (one per cell)")));
+        }
+        for (i, &c) in chi.iter().enumerate() {
+            check_chi(c, i)?;
         }
         let spacing = [size[0] / cells[0] as f64, size[1] / cells[1] as f64, size[2] / cells[2] as f64];
         let origin = [
@@ -89,7 +97,7 @@ impl Elements {
                     ]);
                     self.half.push(half);
                     self.shape.push(Shape::Cuboid);
-                    self.chi.push(chi);
+                    self.chi.push(if chi.len() == 1 { chi[0] } else { chi[i + cells[0] * (j + cells[1] * k)] });
                     self.body_of.push(b);
                 }
             }

@@ -193,8 +193,10 @@ impl System {
         Ok(())
     }
 
-    fn add_block(&mut self, name: &str, center: PyReadonlyArray1<f64>, size: PyReadonlyArray1<f64>, chi: f64, cells: (usize, usize, usize)) -> PyResult<usize> {
-        self.elements.add_block(name, vec3("center", &center)?, vec3("size", &size)?, chi, [cells.0, cells.1, cells.2]).map_err(to_py)
+    /// `chi`: one value, or one per cell in x-fastest order.
+    fn add_block(&mut self, name: &str, center: PyReadonlyArray1<f64>, size: PyReadonlyArray1<f64>, chi: PyReadonlyArray1<f64>, cells: (usize, usize, usize)) -> PyResult<usize> {
+        let chi: Vec<f64> = chi.as_array().to_vec();
+        self.elements.add_block(name, vec3("center", &center)?, vec3("size", &size)?, &chi, [cells.0, cells.1, cells.2]).map_err(to_py)
     }
 
     /// `shape` is "cuboid" (sizes = edge lengths) or "sphere" (sizes = diameter, three equal).
