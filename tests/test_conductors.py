@@ -8,9 +8,8 @@
 
 import numpy as np
 import pytest
-from scipy.integrate import quad
-
 import ferrox as fx
+from ferrox.validation.reference import rectangular_loop_centre_B, round_coil_axis_B
 
 
 def test_long_conductor_is_line_current():
@@ -30,18 +29,6 @@ def test_long_conductor_is_line_current():
     # inside: Ampere's law for a uniform round wire does not apply to a square, but the field
     # at the centre is zero by symmetry
     assert np.linalg.norm(sol.H([0, 0, 0])) < 1e-9 * I / a
-
-
-def round_coil_axis_B(z, R, w, h, I):
-    """B_z on the axis of a round coil of rectangular section, uniform current density:
-    integral of thin loops mu0 i r^2 / (2 (r^2 + d^2)^1.5) over the section."""
-    J = I / (w * h)
-
-    def loops(zz):
-        return quad(lambda r: r * r / (r * r + (z - zz) ** 2) ** 1.5, R - w / 2, R + w / 2, epsabs=0, epsrel=1e-13)[0]
-
-    val = quad(loops, -h / 2, h / 2, epsabs=0, epsrel=1e-12)[0]
-    return fx.MU0 * J / 2 * val
 
 
 def test_circular_coil_axis_field_converges_to_round_coil():
@@ -64,17 +51,11 @@ def test_circular_coil_axis_field_converges_to_round_coil():
 
 
 def test_rectangular_coil_centre_field():
-    # thin-wire rectangular loop along the conductors' centre lines: the sum of four finite
-    # straight wires at the centre, B = mu0 I / (4 pi d) * 2 l / sqrt(l^2 + d^2) each
+    # thin-wire rectangular loop along the conductors' centre lines
     lx, ly, w, h, I = 0.04, 0.02, 0.0005, 0.0005, 10.0
     coil = fx.RectangularCoil(center=(0, 0, 0), inner=(lx, ly), width=w, height=h, current=I)
     B = fx.MagneticSystem(sources=[coil]).solve().B([0, 0, 0])
-    a, b = (lx + w) / 2, (ly + w) / 2  # wire centre lines
-
-    def wire(d, half_len):
-        return fx.MU0 * I / (4 * np.pi * d) * 2 * half_len / np.sqrt(half_len ** 2 + d ** 2)
-
-    expected = 2 * wire(b, a) + 2 * wire(a, b)
+    expected = rectangular_loop_centre_B((lx + w) / 2, (ly + w) / 2, I)  # wire centre lines
     # finite section and corner quadrants: O((w / ly)^2), measured 2.0e-5 at w = 0.5 mm and
     # 3.2e-6 at 0.2 mm (docs/validation.md)
     assert B[2] == pytest.approx(expected, rel=1e-4)

@@ -16,37 +16,7 @@ from scipy.spatial.transform import Rotation
 
 import ferrox as fx
 from ferrox.kernels import cuboid_demag_tensor
-
-
-def aharoni_dz(a, b, c):
-    """Aharoni, J. Appl. Phys. 83, 3432 (1998), eq. (1): D_z of the prism 2a x 2b x 2c."""
-    r = np.sqrt(a * a + b * b + c * c)
-    ab, bc, ac = np.sqrt(a * a + b * b), np.sqrt(b * b + c * c), np.sqrt(a * a + c * c)
-    s = ((b * b - c * c) / (2 * b * c) * np.log((r - a) / (r + a))
-         + (a * a - c * c) / (2 * a * c) * np.log((r - b) / (r + b))
-         + b / (2 * c) * np.log((ab + a) / (ab - a))
-         + a / (2 * c) * np.log((ab + b) / (ab - b))
-         + c / (2 * a) * np.log((bc - b) / (bc + b))
-         + c / (2 * b) * np.log((ac - a) / (ac + a))
-         + 2 * np.arctan(a * b / (c * r))
-         + (a ** 3 + b ** 3 - 2 * c ** 3) / (3 * a * b * c)
-         + (a * a + b * b - 2 * c * c) / (3 * a * b * c) * r
-         + c / (a * b) * (ac + bc)
-         - (ab ** 3 + bc ** 3 + ac ** 3) / (3 * a * b * c))
-    return s / np.pi
-
-
-def volume_average_nzz(size, panels=24, order=6):
-    """Composite Gauss-Legendre average of N_zz over one octant (N_zz is even in x, y, z)."""
-    x, w = np.polynomial.legendre.leggauss(order)
-    edges = np.linspace(0.0, 1.0, panels + 1)
-    nodes = ((edges[:-1, None] + edges[1:, None]) / 2 + (edges[1:, None] - edges[:-1, None]) / 2 * x).ravel()
-    weights = np.repeat((edges[1:] - edges[:-1]) / 2, order) * np.tile(w, panels)
-    half = np.asarray(size) / 2
-    X, Y, Z = np.meshgrid(nodes * half[0], nodes * half[1], nodes * half[2], indexing="ij")
-    W = weights[:, None, None] * weights[None, :, None] * weights[None, None, :]
-    N = cuboid_demag_tensor(np.column_stack([X.ravel(), Y.ravel(), Z.ravel()]), size)
-    return float((N[:, 2] * W.ravel()).sum())
+from ferrox.validation.reference import aharoni_dz, volume_average_nzz
 
 
 def test_aharoni_closed_form_cube_is_one_third():

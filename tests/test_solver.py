@@ -19,6 +19,7 @@ from magpylib_material_response.meshing import mesh_Cuboid
 
 import ferrox as fx
 from ferrox.kernels import cuboid_demag_tensor
+from ferrox.validation.reference import lattice_sphere_chi, maxwell_force
 
 
 @pytest.mark.parametrize("chi", [0.5, 3.0, 999.0])
@@ -35,34 +36,44 @@ def test_lone_cell_in_uniform_field(chi, size):
         np.testing.assert_allclose(expected, chi / (1 + chi / 3) * H0, rtol=1e-14)
 
 
-def _lattice_sphere(n, radius=0.5e-3):
-    h = 2 * radius / n
-    ax = (np.arange(n) + 0.5) * h - radius
-    X, Y, Z = np.meshgrid(ax, ax, ax, indexing="ij")
-    c = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
-    return c[np.linalg.norm(c, axis=1) < radius], h
+def _sphere_block(n, chi, radius=0.5e-3):
+    return fx.SoftBlock(center=(0, 0, 0), size=(2 * radius,) * 3, chi=lattice_sphere_chi(n, chi), cells=(n, n, n))
 
 
 def test_lattice_sphere_converges_to_analytic_first_order():
     chi, H0 = 3.0, 1000.0
     ref = 3 * chi / (3 + chi) * H0
-    ns = [6, 8, 10, 12, 14]
+    ns = [8, 12, 16, 24, 32]
     errs = []
     for n in ns:
-        c, h = _lattice_sphere(n)
-        cloud = fx.ElementSet(c, h, chi)
-        sol = fx.MagneticSystem(bodies=[cloud], applied_H=(0, 0, H0)).solve()
-        M = sol.magnetization(cloud)
+        block = _sphere_block(n, chi)
+        sol = fx.MagneticSystem(bodies=[block], applied_H=(0, 0, H0)).solve("fft", tolerance=1e-10)
+        M = sol.magnetization(block)
+        c = sol.element_centers(block)
         centre = np.argmin(np.linalg.norm(c, axis=1))
         errs.append(abs(M[centre, 2] / ref - 1))
-        # J = mu0 M: the API's polarization
-        np.testing.assert_allclose(sol.polarization(cloud), fx.MU0 * M)
+        # J = mu0 M: the API's polarization; empty cells stay unmagnetized
+        np.testing.assert_allclose(sol.polarization(block), fx.MU0 * M)
+        assert np.all(M[lattice_sphere_chi(n, chi).transpose(2, 1, 0).ravel() == 0] == 0)
     order = -np.polyfit(np.log(ns), np.log(errs), 1)[0]
     # The staircase surface moves by O(h), so the centre field converges at first order;
-    # measured 0.95 (docs/validation.md). Band 0.7-1.3 allows the staircase's irregularity.
-    assert 0.7 < order < 1.3, (order, errs)
-    assert errs[-1] < 0.035
+    # measured 1.03 from n = 8 to 64 (docs/validation.md). The band 0.8-1.2 allows the
+    # staircase's irregularity.
+    assert 0.8 < order < 1.2, (order, errs)
+    assert errs[-1] < 0.014  # measured 1.29e-2 at n = 32
     assert all(b < a for a, b in zip(errs, errs[1:]))
+
+
+def test_sphere_as_element_set_equals_sphere_as_block():
+    # the same cells given as particles (dense path) and as a masked block (FFT path)
+    n, chi, R = 10, 3.0, 0.5e-3
+    block = _sphere_block(n, chi, R)
+    mask = lattice_sphere_chi(n, chi).transpose(2, 1, 0).ravel() > 0
+    sb = fx.MagneticSystem(bodies=[block], applied_H=(0, 0, 1000.0)).solve("fft", tolerance=1e-12)
+    c = sb.element_centers(block)[mask]
+    cloud = fx.ElementSet(c, 2 * R / n, chi)
+    se = fx.MagneticSystem(bodies=[cloud], applied_H=(0, 0, 1000.0)).solve("dense-lu")
+    np.testing.assert_allclose(sb.magnetization(block)[mask], se.magnetization(cloud), rtol=0, atol=1e-8)
 
 
 def test_lu_and_gmres_agree():
@@ -94,27 +105,6 @@ def test_fft_operator_matches_dense_operator():
     # round-off of the FFT convolution: mumax3 uses 1e-6 as its start-up tolerance; the
     # transform of this size is good to ~1e-15 (measured 5.6e-16)
     assert system.check_fast_operator() < 1e-12
-
-
-def maxwell_force(sol, lo, hi, order=32):
-    """F = closed-surface integral of (B (B.n) - B^2 n / 2) / mu0, Gauss-Legendre per face."""
-    x, w = np.polynomial.legendre.leggauss(order)
-    F = np.zeros(3)
-    for ax in range(3):
-        others = [d for d in range(3) if d != ax]
-        u = (lo[others[0]] + hi[others[0]]) / 2 + (hi[others[0]] - lo[others[0]]) / 2 * x
-        v = (lo[others[1]] + hi[others[1]]) / 2 + (hi[others[1]] - lo[others[1]]) / 2 * x
-        W = np.outer((hi[others[0]] - lo[others[0]]) / 2 * w, (hi[others[1]] - lo[others[1]]) / 2 * w).ravel()
-        U, V = np.meshgrid(u, v, indexing="ij")
-        for plane, sgn in ((lo[ax], -1.0), (hi[ax], 1.0)):
-            P = np.zeros((U.size, 3))
-            P[:, ax], P[:, others[0]], P[:, others[1]] = plane, U.ravel(), V.ravel()
-            B = sol.B(P)
-            n = np.zeros(3)
-            n[ax] = sgn
-            T = (B * (B @ n)[:, None] - 0.5 * (B ** 2).sum(1)[:, None] * n) / fx.MU0
-            F += (T * W[:, None]).sum(0)
-    return F
 
 
 def test_kelvin_force_matches_maxwell_stress():
