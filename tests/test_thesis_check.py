@@ -3,6 +3,7 @@
 """
 
 import numpy as np
+import pytest
 
 from ferrox.cases import thesis_check
 from ferrox.fieldcase import build_system
@@ -26,5 +27,7 @@ def test_hy_along_line_matches_2d_fem():
     # FEM mesh and box, and the 1 m depth (z leakage) of the 3-D model.
     assert err.max() < 0.02, err.max()
     inside = (y > -1e-3) & (y < 0)
-    # the thesis notes FEM slightly larger in magnitude inside the magnet (no z leakage)
-    assert np.mean(np.abs(fem[inside])) >= np.mean(np.abs(hy[inside])) * 0.999
+    # Inside the magnet the two agree to 2e-4 (measured: MoM -679427 A/m, FEM -679323 A/m on
+    # its fine mesh). The thesis saw FEM slightly larger there and ascribed it to z leakage;
+    # at 1 m depth that leakage is below this agreement, so it is not resolved here.
+    assert np.mean(hy[inside]) == pytest.approx(np.mean(fem[inside]), rel=1e-3)

@@ -263,3 +263,18 @@ fn fast_atan2_matches_libm() {
     }
     assert!(worst <= 3.0, "worst error {worst} ulp");
 }
+
+#[test]
+fn shared_face_of_two_lattice_cells_is_seen_alike() {
+    // cells of a lattice whose centres come from origin + i * spacing: the shared face is at
+    // slightly different places for the two cells in floating point; a point on it must get
+    // the face average from both (sum of N_yy = the mean of both one-sided sums).
+    let spacing = 0.001 / 20.0;
+    let half = [spacing / 2.0, spacing / 2.0, 0.5];
+    let origin = 0.0 - 0.0005 + spacing / 2.0;
+    let (c_lo, c_hi) = (origin + 19.0 * spacing - 0.0005, origin + 20.0 * spacing - 0.0005);
+    let face = 0.5 * (c_lo + c_hi);
+    let at = |y: f64| cuboid::demag_tensor([0.0, y - c_lo, 0.0], half)[1] + cuboid::demag_tensor([0.0, y - c_hi, 0.0], half)[1];
+    let (below, on, above) = (at(face - 1e-9), at(face), at(face + 1e-9));
+    assert!((on - 0.5 * (below + above)).abs() < 1e-6, "{below} {on} {above}");
+}

@@ -18,8 +18,9 @@
 //! `F_UUU = V W (rho^2 + U^2) / (rho (U^2 + V^2)(U^2 + W^2))`.
 //!
 //! Special points (documented values, never NaN):
-//! - On a face plane (`U = 0`) an arctangent term is taken as 0, the mean of its two one-sided
-//!   limits; on a face the result is thus the average of the inside and outside tensors.
+//! - On a face plane (`U = 0`, or within `FACE_RTOL` of the half-size of it) an arctangent
+//!   term is taken as 0, the mean of its two one-sided limits; on a face the result is thus
+//!   the average of the inside and outside tensors.
 //! - `W + rho` loses all digits when `W < 0` and `|W| >> |U|, |V|`; it is evaluated as
 //!   `(U^2 + V^2) / (rho - W)` there.
 //! - On an edge (two of U, V, W zero while the point lies within the edge's length) the
@@ -146,6 +147,23 @@ fn atan_term(num: f64, den: f64) -> f64 {
     }
 }
 
+/// Relative distance to a face plane below which a point counts as on the face.
+///
+/// Adjacent cells of a lattice put their shared face at `c_j + a` and `c_k - a` with
+/// different roundings, so a point on that face can land 1e-20 m inside both cells (or
+/// outside both) and pick up a whole cell magnetization too much (or too little). Snapping
+/// `|x -+ a| <= FACE_RTOL a` to the face makes every cell see the shared face the same way.
+pub const FACE_RTOL: f64 = 1e-12;
+
+/// `[x + a, x - a]` with values within `FACE_RTOL a` of zero set to exactly 0.
+#[inline(always)]
+fn face_snap(x: f64, a: f64) -> [f64; 2] {
+    let tol = FACE_RTOL * a;
+    let up = x + a;
+    let lo = x - a;
+    [if up.abs() <= tol { 0.0 } else { up }, if lo.abs() <= tol { 0.0 } else { lo }]
+}
+
 /// Corner data of a point relative to a cuboid: `U, V, W` at the upper (index 0) and lower
 /// (index 1) limits, their squares and the eight distances.
 struct Corners {
@@ -161,9 +179,9 @@ struct Corners {
 impl Corners {
     #[inline(always)]
     fn new(p: [f64; 3], half: [f64; 3]) -> Self {
-        let us = [p[0] + half[0], p[0] - half[0]];
-        let vs = [p[1] + half[1], p[1] - half[1]];
-        let ws = [p[2] + half[2], p[2] - half[2]];
+        let us = face_snap(p[0], half[0]);
+        let vs = face_snap(p[1], half[1]);
+        let ws = face_snap(p[2], half[2]);
         let (u2, v2, w2) = ([us[0] * us[0], us[1] * us[1]], [vs[0] * vs[0], vs[1] * vs[1]], [ws[0] * ws[0], ws[1] * ws[1]]);
         let mut rho = [[[0.0f64; 2]; 2]; 2];
         for i in 0..2 {
@@ -315,9 +333,9 @@ fn f_uuu(v: f64, w: f64, rho: f64, u2: f64, v2: f64, w2: f64) -> f64 {
 /// cuboid with magnetization `M` is `dH_i/dx_k = (1/4 pi) T_ijk M_j`.
 #[inline]
 pub fn psi_third_derivatives(p: [f64; 3], half: [f64; 3]) -> Sym3x3 {
-    let us = [p[0] + half[0], p[0] - half[0]];
-    let vs = [p[1] + half[1], p[1] - half[1]];
-    let ws = [p[2] + half[2], p[2] - half[2]];
+    let us = face_snap(p[0], half[0]);
+    let vs = face_snap(p[1], half[1]);
+    let ws = face_snap(p[2], half[2]);
     let mut t = [0.0f64; 10];
     for i in 0..2 {
         for j in 0..2 {
@@ -355,9 +373,9 @@ pub fn psi_third_derivatives(p: [f64; 3], half: [f64; 3]) -> Sym3x3 {
 /// conductor (Biot-Savart): `d_U F = V ln(W + rho) + W ln(V + rho) - U atan(V W / (U rho))`.
 #[inline]
 pub fn psi_gradient(p: [f64; 3], half: [f64; 3]) -> [f64; 3] {
-    let us = [p[0] + half[0], p[0] - half[0]];
-    let vs = [p[1] + half[1], p[1] - half[1]];
-    let ws = [p[2] + half[2], p[2] - half[2]];
+    let us = face_snap(p[0], half[0]);
+    let vs = face_snap(p[1], half[1]);
+    let ws = face_snap(p[2], half[2]);
     let mut g = [0.0f64; 3];
     #[inline(always)]
     fn xlog(coef: f64, w: f64, rho: f64, s2: f64) -> f64 {
@@ -390,7 +408,7 @@ pub fn psi_gradient(p: [f64; 3], half: [f64; 3]) -> [f64; 3] {
 /// True when `p` lies inside or on the boundary of the cuboid (centred at the origin).
 #[inline(always)]
 pub fn contains(p: [f64; 3], half: [f64; 3]) -> bool {
-    p[0].abs() <= half[0] && p[1].abs() <= half[1] && p[2].abs() <= half[2]
+    inside_weight(p, half) > 0.0
 }
 
 /// Weight of the body's magnetization in `B = mu0 (H + M)` at `p`: 1 strictly inside,
@@ -400,12 +418,11 @@ pub fn contains(p: [f64; 3], half: [f64; 3]) -> bool {
 pub fn inside_weight(p: [f64; 3], half: [f64; 3]) -> f64 {
     let mut w = 1.0;
     for d in 0..3 {
-        let a = p[d].abs();
-        if a > half[d] {
-            return 0.0;
-        }
-        if a == half[d] {
+        let gap = p[d].abs() - half[d];
+        if gap.abs() <= FACE_RTOL * half[d] {
             w *= 0.5;
+        } else if gap > 0.0 {
+            return 0.0;
         }
     }
     w
