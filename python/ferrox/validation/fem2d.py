@@ -62,6 +62,17 @@ def solve_magnet_iron(width=6e-3, thickness=1e-3, br=1.0, mu_r_iron=3000.0, h=0.
 
     def H(points: np.ndarray, delta: float = 0.25 * h) -> np.ndarray:
         p = np.asarray(points, dtype=float)
+        # a point on a material interface takes the mean of its two sides, the convention of
+        # the MoM kernels (H_y jumps there)
+        on = np.zeros(len(p), dtype=bool)
+        for yi in (-thickness, 0.0, thickness):
+            on |= (np.abs(p[:, 1] - yi) < 1e-12) & (np.abs(p[:, 0]) <= width / 2)
+        if on.any():
+            out = np.empty((len(p), 2))
+            out[~on] = H(p[~on], delta)
+            e = np.array([0.0, 1e-3 * delta])
+            out[on] = 0.5 * (H(p[on] + e, delta) + H(p[on] - e, delta))
+            return out
         out = np.zeros((len(p), 2))
         # derivatives of A by central differences within the quadratic elements
         def a_at(q):
