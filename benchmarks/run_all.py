@@ -60,6 +60,17 @@ def run(py: str, impl: str, case: str, repeats: int) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def _answer(a: dict) -> str:
+    if "sum_abs_B_T" in a:
+        return f"sum abs(B) = {a['sum_abs_B_T']:.12g} T"
+    txt = f"B_z(gap) = {a['B_gap_T'][0][2]:.10f} T, mean J_z = {a['mean_Jz_T']:.10f} T, F_z = {a['Fz_N']:.9f} N"
+    if "iterations" in a:
+        txt += f" ({a['method']}, {a['iterations']} it.)"
+    else:
+        txt += f" ({a['method']})"
+    return txt
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
@@ -90,9 +101,8 @@ def main():
         if "error" in r:
             lines.append(f"| {r['case']} | {r['impl']} | failed: {r['error']} | | | |")
             continue
-        ans = {k: v for k, v in r["answer"].items() if k not in ("B_first_T",)}
         ratio = f"{r['ratio_peer_over_ferrox']:.1f}x" if "ratio_peer_over_ferrox" in r else ""
-        lines.append(f"| {r['case']} | {r['impl']} | {r['median_s']:.3f} | {ratio} | {r['peak_rss_MiB']:.0f} | `{json.dumps(ans)}` |")
+        lines.append(f"| {r['case']} | {r['impl']} | {r['median_s']:.3f} | {ratio} | {r['peak_rss_MiB']:.0f} | {_answer(r['answer'])} |")
     (HERE / "results" / "latest.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -53,10 +53,17 @@ class FieldRun:
     solution: mg.MagneticSolution | None = None
 
 
-def run_field_case(case: FieldCase, out: str | Path, log=print) -> FieldRun:
+def run_field_case(case: FieldCase, out: str | Path, echo=print) -> FieldRun:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     run = FieldRun(out)
+    lines: list[str] = []
+
+    def log(msg: str):
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
+        lines.append(f"{stamp} {msg}")
+        echo(msg)
+
     write_text(out / "case.resolved.toml", tomli_w.dumps(case.model_dump(exclude_none=True)))
     run.files.append(out / "case.resolved.toml")
     t0 = time.perf_counter()
@@ -123,4 +130,6 @@ def run_field_case(case: FieldCase, out: str | Path, log=print) -> FieldRun:
                                    sv[:, 0] * np.linalg.norm(v) * 1e3, val, f"{pl.plot} [{unit}]",
                                    f"{case.title}: {pl.plot} on {pl.name}"))
     run.files.append(write_text(out / "summary.json", json.dumps(summary, indent=2)))
+    log(f"wrote {len(run.files) + 1} files")
+    run.files.append(write_text(out / "log.txt", "\n".join(lines) + "\n"))
     return run

@@ -328,33 +328,7 @@ impl MagneticSystem {
         }
         let t0 = std::time::Instant::now();
         let b = self.rhs();
-        let (x, iterations, rel, assembly_seconds) = match method {
-            Method::DenseLu => {
-                let a = self.assemble_dense();
-                let ta = t0.elapsed().as_secs_f64();
-                let x = dense_lu_solve(&a, &b, dim)?;
-                let rel = relative_residual(&DenseOp { a: &a, dim }, &x, &b);
-                (x, 1, rel, ta)
-            }
-            Method::DenseGmres => {
-                let a = self.assemble_dense();
-                let ta = t0.elapsed().as_secs_f64();
-                let op = DenseOp { a: &a, dim };
-                let pre = BlockJacobi::new(self)?;
-                let mut x = vec![0.0; dim];
-                let rep = gmres(&op, &pre, &b, &mut x, &opts.gmres)?;
-                (x, rep.iterations, rep.relative_residual, ta)
-            }
-            Method::Fft => {
-                let op = BlockOperator::new(self);
-                let ta = t0.elapsed().as_secs_f64();
-                let pre = BlockJacobi::new(self)?;
-                let mut x = vec![0.0; dim];
-                let rep = gmres(&op, &pre, &b, &mut x, &opts.gmres)?;
-                (x, rep.iterations, rep.relative_residual, ta)
-            }
-            Method::Auto => unreachable!(),
-        };
+        let Solved { x, iterations, relative_residual: rel, assembly_seconds } = strategy(method).solve(self, &b, opts)?;
         if x.iter().any(|v| !v.is_finite()) {
             return Err(FerroxError::Numerical { context: "magnetic solve".into(), detail: "non-finite magnetization".into() });
         }
@@ -435,6 +409,73 @@ impl MagneticSystem {
             }
         }
         out
+    }
+}
+
+/// What a solver strategy returns.
+pub struct Solved {
+    /// Magnetizations, 3 per element [A/m].
+    pub x: Vec<f64>,
+    pub iterations: usize,
+    pub relative_residual: f64,
+    /// Time spent building the operator (matrix, kernel spectra).
+    pub assembly_seconds: f64,
+}
+
+/// A way of solving the interaction equations `A x = b` of a system. The dense and FFT
+/// strategies live here; grouping (voxels) and off-lattice fast products plug in the same way.
+pub trait InteractionSolver: Sync {
+    fn solve(&self, sys: &MagneticSystem, b: &[f64], opts: &SolveOptions) -> Result<Solved>;
+}
+
+/// Dense matrix, LU with partial pivoting (faer).
+pub struct DenseLuSolver;
+/// Dense matrix, GMRES with block-Jacobi preconditioning.
+pub struct DenseGmresSolver;
+/// Matrix-free GMRES: FFT convolution inside lattice bodies, dense blocks between bodies.
+pub struct FftGmresSolver;
+
+impl InteractionSolver for DenseLuSolver {
+    fn solve(&self, sys: &MagneticSystem, b: &[f64], _opts: &SolveOptions) -> Result<Solved> {
+        let t0 = std::time::Instant::now();
+        let dim = b.len();
+        let a = sys.assemble_dense();
+        let assembly_seconds = t0.elapsed().as_secs_f64();
+        let x = dense_lu_solve(&a, b, dim)?;
+        let relative_residual = relative_residual(&DenseOp { a: &a, dim }, &x, b);
+        Ok(Solved { x, iterations: 1, relative_residual, assembly_seconds })
+    }
+}
+
+impl InteractionSolver for DenseGmresSolver {
+    fn solve(&self, sys: &MagneticSystem, b: &[f64], opts: &SolveOptions) -> Result<Solved> {
+        let t0 = std::time::Instant::now();
+        let dim = b.len();
+        let a = sys.assemble_dense();
+        let assembly_seconds = t0.elapsed().as_secs_f64();
+        let mut x = vec![0.0; dim];
+        let rep = gmres(&DenseOp { a: &a, dim }, &BlockJacobi::new(sys)?, b, &mut x, &opts.gmres)?;
+        Ok(Solved { x, iterations: rep.iterations, relative_residual: rep.relative_residual, assembly_seconds })
+    }
+}
+
+impl InteractionSolver for FftGmresSolver {
+    fn solve(&self, sys: &MagneticSystem, b: &[f64], opts: &SolveOptions) -> Result<Solved> {
+        let t0 = std::time::Instant::now();
+        let op = BlockOperator::new(sys);
+        let assembly_seconds = t0.elapsed().as_secs_f64();
+        let mut x = vec![0.0; b.len()];
+        let rep = gmres(&op, &BlockJacobi::new(sys)?, b, &mut x, &opts.gmres)?;
+        Ok(Solved { x, iterations: rep.iterations, relative_residual: rep.relative_residual, assembly_seconds })
+    }
+}
+
+/// The strategy for a resolved (non-auto) method.
+pub fn strategy(method: Method) -> &'static dyn InteractionSolver {
+    match method {
+        Method::DenseLu => &DenseLuSolver,
+        Method::DenseGmres => &DenseGmresSolver,
+        Method::Fft | Method::Auto => &FftGmresSolver,
     }
 }
 
