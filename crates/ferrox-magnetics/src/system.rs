@@ -435,10 +435,41 @@ pub struct DenseGmresSolver;
 /// Matrix-free GMRES: FFT convolution inside lattice bodies, dense blocks between bodies.
 pub struct FftGmresSolver;
 
+/// Bytes of memory available to this process, from /proc/meminfo (`MemAvailable`); `None`
+/// where that cannot be read.
+fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Refuses a dense solve whose matrices would not fit in memory, before allocating them (an
+/// allocation failure would abort the process instead of raising an error).
+fn check_dense_memory(dim: usize, copies: u64, method: &str) -> Result<()> {
+    let need = (dim as u64) * (dim as u64) * 8 * copies;
+    if let Some(avail) = available_memory() {
+        if need > avail * 9 / 10 {
+            return Err(FerroxError::invalid(
+                "method",
+                format!("'{method}' for {} unknowns", dim),
+                format!(
+                    "a dense solve needing {:.1} GB of the {:.1} GB available; put elements on a lattice (SoftBlock, method 'fft') or use fewer elements",
+                    need as f64 / 1e9,
+                    avail as f64 / 1e9
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl InteractionSolver for DenseLuSolver {
     fn solve(&self, sys: &MagneticSystem, b: &[f64], _opts: &SolveOptions) -> Result<Solved> {
         let t0 = std::time::Instant::now();
         let dim = b.len();
+        // the row-major matrix plus faer's column-major copy
+        check_dense_memory(dim, 2, "dense-lu")?;
         let a = sys.assemble_dense();
         let assembly_seconds = t0.elapsed().as_secs_f64();
         let x = dense_lu_solve(&a, b, dim)?;
@@ -451,6 +482,7 @@ impl InteractionSolver for DenseGmresSolver {
     fn solve(&self, sys: &MagneticSystem, b: &[f64], opts: &SolveOptions) -> Result<Solved> {
         let t0 = std::time::Instant::now();
         let dim = b.len();
+        check_dense_memory(dim, 1, "dense-gmres")?;
         let a = sys.assemble_dense();
         let assembly_seconds = t0.elapsed().as_secs_f64();
         let mut x = vec![0.0; dim];
@@ -462,6 +494,18 @@ impl InteractionSolver for DenseGmresSolver {
 impl InteractionSolver for FftGmresSolver {
     fn solve(&self, sys: &MagneticSystem, b: &[f64], opts: &SolveOptions) -> Result<Solved> {
         let t0 = std::time::Instant::now();
+        // the dense blocks between (and inside non-lattice) bodies
+        let el = &sys.elements;
+        let dense_entries: u64 = el
+            .bodies
+            .iter()
+            .enumerate()
+            .flat_map(|(a, ba)| el.bodies.iter().enumerate().map(move |(bi, bb)| (a, ba, bi, bb)))
+            .filter(|(a, ba, bi, _)| !(a == bi && ba.lattice.is_some()))
+            .map(|(_, ba, _, bb)| 9 * ((ba.end - ba.start) as u64) * ((bb.end - bb.start) as u64))
+            .sum();
+        let equiv_dim = ((dense_entries as f64).sqrt()) as usize;
+        check_dense_memory(equiv_dim, 1, "fft")?;
         let op = BlockOperator::new(sys);
         let assembly_seconds = t0.elapsed().as_secs_f64();
         let mut x = vec![0.0; b.len()];
