@@ -70,3 +70,19 @@ def test_overlap_in_case_file_is_refused(tmp_path):
 def test_cases_lists_builtins():
     r = ferrox("cases")
     assert r.returncode == 0 and "thesis_check" in r.stdout
+
+
+def test_element_set_from_csv_file(tmp_path):
+    # a row of steel balls (spheres) beside a magnet, given as a particle file
+    (tmp_path / "balls.csv").write_text("x_m,y_m,z_m,size_m,chi\n0,0,0.0080,0.001,999\n0,0,0.0091,0.001,999\n")
+    (tmp_path / "case.toml").write_text(
+        'title = "balls"\n'
+        '[[magnets]]\ncenter = [0, 0, 0]\nsize = [0.01, 0.01, 0.01]\npolarization = [0, 0, 0.3]\n'
+        '[[element_sets]]\nname = "balls"\nshape = "sphere"\nfile = "balls.csv"\n')
+    r = ferrox("field", str(tmp_path / "case.toml"), "--out", str(tmp_path / "run"))
+    assert r.returncode == 0, r.stderr
+    import json
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    fz = summary["bodies"]["balls"]["force_N"][2]
+    assert fz < 0  # pulled towards the magnet
+    assert (tmp_path / "run" / "elements.vtu").exists()

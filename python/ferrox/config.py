@@ -96,6 +96,27 @@ class BlockSpec(_Strict):
         return v
 
 
+class ElementSetSpec(_Strict):
+    """Arbitrary elements (e.g. particles): inline ``centers`` / ``sizes`` / ``chi``, or a
+    ``file`` (CSV with a header naming x_m, y_m, z_m, size_m and optionally chi; or .npz with
+    arrays centers, sizes, chi), relative to the case file."""
+    name: str = "elements"
+    shape: Literal["cuboid", "sphere"] = "cuboid"
+    file: str | None = None
+    centers: list[Vec3] | None = Field(None, description="[m]")
+    sizes: list[float] | list[Vec3] | None = Field(None, description="edge lengths or diameters [m]")
+    chi: float | list[float] | None = Field(None, description="susceptibility, one or one per element")
+
+    @model_validator(mode="after")
+    def _source(self):
+        inline = self.centers is not None
+        if inline == (self.file is not None):
+            raise ValueError("give either file or centers (with sizes and chi)")
+        if inline and (self.sizes is None or self.chi is None):
+            raise ValueError("inline elements need centers, sizes and chi")
+        return self
+
+
 class LineSpec(_Strict):
     name: str
     start: Vec3 = Field(description="[m]")
@@ -124,11 +145,13 @@ class SolverSpec(_Strict):
 class FieldCase(_Strict):
     """A magnetostatic case for ``ferrox field``."""
     kind: Literal["field"] = "field"
+    base_dir: str = Field(".", description="folder that relative file paths start from (set to the case file's)")
     title: str = ""
     magnets: list[MagnetSpec] = Field(default_factory=list)
     conductors: list[ConductorSpec] = Field(default_factory=list)
     coils: list[CoilSpec] = Field(default_factory=list)
     blocks: list[BlockSpec] = Field(default_factory=list)
+    element_sets: list[ElementSetSpec] = Field(default_factory=list)
     applied_H: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="uniform applied H [A/m]")
     solver: SolverSpec = Field(default_factory=SolverSpec)
     lines: list[LineSpec] = Field(default_factory=list)
@@ -136,7 +159,7 @@ class FieldCase(_Strict):
 
     @model_validator(mode="after")
     def _something(self):
-        if not (self.magnets or self.conductors or self.coils or self.blocks or any(self.applied_H)):
+        if not (self.magnets or self.conductors or self.coils or self.blocks or self.element_sets or any(self.applied_H)):
             raise ValueError("the case has no magnets, conductors, coils, blocks or applied field")
         return self
 
@@ -198,6 +221,8 @@ def load_case(source: str | Path | dict, overrides: list[str] | None = None) -> 
             set_dotted(data, k.strip(), parse_value(v.strip()))
         except (IndexError, ValueError, TypeError) as e:
             raise CaseError(f"invalid --set {ov!r}: {e}") from None
+    if not isinstance(source, dict):
+        data.setdefault("base_dir", str(Path(source).resolve().parent))
     try:
         return FieldCase.model_validate(data)
     except ValidationError as e:

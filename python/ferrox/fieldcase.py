@@ -42,7 +42,32 @@ def build_system(case: FieldCase) -> tuple[mg.MagneticSystem, list, list]:
         else:
             sources.append(mg.RectangularCoil(c.center, c.inner, c.width, c.height, c.current, name=c.name))
     bodies = [mg.SoftBlock(b.center, b.size, b.chi, b.cells, name=b.name) for b in case.blocks]
+    bodies += [_element_set(e, Path(case.base_dir)) for e in case.element_sets]
     return mg.MagneticSystem(sources=sources, bodies=bodies, applied_H=case.applied_H), sources, bodies
+
+
+def _element_set(spec, base: Path) -> mg.ElementSet:
+    if spec.file is None:
+        return mg.ElementSet(np.array(spec.centers), np.array(spec.sizes), np.array(spec.chi), shape=spec.shape, name=spec.name)
+    path = (base / spec.file).resolve()
+    if not path.exists():
+        raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: not found at {path}")
+    if path.suffix == ".npz":
+        with np.load(path) as z:
+            missing = {"centers", "sizes", "chi"} - set(z.files)
+            if missing:
+                raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: lacks arrays {sorted(missing)}")
+            return mg.ElementSet(z["centers"], z["sizes"], z["chi"], shape=spec.shape, name=spec.name)
+    table = np.genfromtxt(path, delimiter=",", names=True)
+    need = {"x_m", "y_m", "z_m", "size_m"}
+    if table.dtype.names is None or not need <= set(table.dtype.names):
+        raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: needs columns {sorted(need)} (and chi)")
+    table = np.atleast_1d(table)
+    chi = table["chi"] if "chi" in table.dtype.names else spec.chi
+    if chi is None:
+        raise ValueError(f"invalid element_sets '{spec.name}': no chi column in {spec.file!r} and no chi given")
+    centers = np.column_stack([table["x_m"], table["y_m"], table["z_m"]])
+    return mg.ElementSet(centers, table["size_m"], chi, shape=spec.shape, name=spec.name)
 
 
 @dataclass
@@ -64,7 +89,8 @@ def run_field_case(case: FieldCase, out: str | Path, echo=print) -> FieldRun:
         lines.append(f"{stamp} {msg}")
         echo(msg)
 
-    write_text(out / "case.resolved.toml", tomli_w.dumps(case.model_dump(exclude_none=True)))
+    # the run folder gets the case as resolved (overrides applied, defaults filled in)
+    write_text(out / "case.resolved.toml", tomli_w.dumps(case.model_dump(exclude_none=True, exclude={"base_dir"})))
     run.files.append(out / "case.resolved.toml")
     t0 = time.perf_counter()
     system, sources, bodies = build_system(case)
@@ -90,10 +116,11 @@ def run_field_case(case: FieldCase, out: str | Path, echo=print) -> FieldRun:
     summary = {"report": run.report, "bodies": {}}
     for b in bodies:
         f = sol.force(b)
-        t = sol.torque(b, about=b.center)
-        summary["bodies"][b.name] = {"force_N": f.tolist(), "torque_N_m_about_center": t.tolist(),
+        pivot = b.center if isinstance(b, mg.SoftBlock) else b.centers.mean(axis=0)
+        t = sol.torque(b, about=pivot)
+        summary["bodies"][b.name] = {"force_N": f.tolist(), "torque_N_m_about_centroid": t.tolist(),
                                      "mean_J_T": sol.polarization(b).mean(axis=0).tolist()}
-        log(f"body {b.name!r}: force {f} N, torque about its centre {t} N m")
+        log(f"body {b.name!r}: force {f} N, torque about its centroid {t} N m")
 
     for ln in case.lines:
         a, b = np.array(ln.start), np.array(ln.end)
