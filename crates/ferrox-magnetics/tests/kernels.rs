@@ -29,6 +29,26 @@ fn trace_is_one_inside_zero_outside() {
 }
 
 #[test]
+fn third_diagonal_from_trace_equals_its_arctangent_sum() {
+    // demag_tensor takes N_zz = weight - N_xx - N_yy; check it against the same tensor with
+    // the axes permuted (where that entry is computed by its own arctangent sum)
+    let half = [0.3, 0.7, 1.1];
+    let mut s = 17u64;
+    for _ in 0..2000 {
+        let p = [(lcg(&mut s) - 0.5) * 3.0, (lcg(&mut s) - 0.5) * 3.0, (lcg(&mut s) - 0.5) * 4.0];
+        let n = cuboid::demag_tensor(p, half);
+        let m = cuboid::demag_tensor([p[2], p[0], p[1]], [half[2], half[0], half[1]]);
+        assert!((n[2] - m[0]).abs() < 1e-13, "p={p:?} {} vs {}", n[2], m[0]);
+    }
+    // on a face, an edge and a corner too
+    for p in [[0.3, 0.0, 0.0], [0.3, 0.7, 0.0], [0.3, 0.7, 1.1], [0.0, 0.0, 1.1]] {
+        let n = cuboid::demag_tensor(p, half);
+        let m = cuboid::demag_tensor([p[2], p[0], p[1]], [half[2], half[0], half[1]]);
+        assert!((n[2] - m[0]).abs() < 1e-13, "p={p:?} {} vs {}", n[2], m[0]);
+    }
+}
+
+#[test]
 fn cube_centre_is_one_third() {
     let n = cuboid::demag_tensor([0.0; 3], [0.5, 0.5, 0.5]);
     for d in 0..3 {

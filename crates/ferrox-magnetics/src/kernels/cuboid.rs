@@ -269,17 +269,17 @@ impl Corners {
 
 /// Demagnetizing tensor `[xx, yy, zz, xy, xz, yz]` of the cuboid with half-sizes `half`
 /// centred at the origin, at point `p` (both in metres).
+///
+/// The third diagonal entry comes from the trace, which is the point's inside weight (1
+/// inside, 0 outside, 1/2 on a face, 1/4 on an edge, 1/8 at a corner, consistent with the
+/// face-average convention): one arctangent sum fewer.
 #[inline]
 pub fn demag_tensor(p: [f64; 3], half: [f64; 3]) -> [f64; 6] {
     let c = Corners::new(p, half);
-    [
-        c.diag(0) * INV_4PI,
-        c.diag(1) * INV_4PI,
-        c.diag(2) * INV_4PI,
-        -c.offdiag(2) * INV_4PI,
-        -c.offdiag(1) * INV_4PI,
-        -c.offdiag(0) * INV_4PI,
-    ]
+    let nxx = c.diag(0) * INV_4PI;
+    let nyy = c.diag(1) * INV_4PI;
+    let nzz = inside_weight(p, half) - nxx - nyy;
+    [nxx, nyy, nzz, -c.offdiag(2) * INV_4PI, -c.offdiag(1) * INV_4PI, -c.offdiag(0) * INV_4PI]
 }
 
 /// `H = -N m` [A/m] of the cuboid with magnetization `m` [A/m], computing only the tensor
@@ -288,16 +288,23 @@ pub fn demag_tensor(p: [f64; 3], half: [f64; 3]) -> [f64; 6] {
 pub fn field(p: [f64; 3], half: [f64; 3], m: [f64; 3]) -> [f64; 3] {
     let c = Corners::new(p, half);
     let (mx, my, mz) = (m[0] != 0.0, m[1] != 0.0, m[2] != 0.0);
-    let nxx = if mx { c.diag(0) } else { 0.0 };
-    let nyy = if my { c.diag(1) } else { 0.0 };
-    let nzz = if mz { c.diag(2) } else { 0.0 };
-    let nxy = if mx || my { -c.offdiag(2) } else { 0.0 };
-    let nxz = if mx || mz { -c.offdiag(1) } else { 0.0 };
-    let nyz = if my || mz { -c.offdiag(0) } else { 0.0 };
+    let (nxx, nyy, nzz) = if mx && my && mz {
+        let (a, b) = (c.diag(0) * INV_4PI, c.diag(1) * INV_4PI);
+        (a, b, inside_weight(p, half) - a - b)
+    } else {
+        (
+            if mx { c.diag(0) * INV_4PI } else { 0.0 },
+            if my { c.diag(1) * INV_4PI } else { 0.0 },
+            if mz { c.diag(2) * INV_4PI } else { 0.0 },
+        )
+    };
+    let nxy = if mx || my { -c.offdiag(2) * INV_4PI } else { 0.0 };
+    let nxz = if mx || mz { -c.offdiag(1) * INV_4PI } else { 0.0 };
+    let nyz = if my || mz { -c.offdiag(0) * INV_4PI } else { 0.0 };
     [
-        -(nxx * m[0] + nxy * m[1] + nxz * m[2]) * INV_4PI,
-        -(nxy * m[0] + nyy * m[1] + nyz * m[2]) * INV_4PI,
-        -(nxz * m[0] + nyz * m[1] + nzz * m[2]) * INV_4PI,
+        -(nxx * m[0] + nxy * m[1] + nxz * m[2]),
+        -(nxy * m[0] + nyy * m[1] + nyz * m[2]),
+        -(nxz * m[0] + nyz * m[1] + nzz * m[2]),
     ]
 }
 
