@@ -164,7 +164,9 @@ def test_body_from_another_system():
 def test_dense_solve_too_large_for_memory_is_refused_up_front():
     # 150k particles off any lattice: a dense matrix of 1.6 TB. Refused with a clear error
     # (no allocation, no abort); the message points to the lattice path.
-    centers = np.arange(150_000)[:, None] * np.array([1.0, 0.0, 0.0])  # a row, 1 m apart
+    i = np.arange(150_000)
+    # a row, about 1 m apart and off any lattice (a lattice would take the FFT path)
+    centers = np.column_stack([i + 0.3 * np.sin(i), np.zeros_like(i), np.zeros_like(i)]).astype(float)
     cloud = fx.ElementSet(centers, 0.5, 10.0)
     sys = fx.MagneticSystem(bodies=[cloud], applied_H=(0, 0, 1.0))
     with pytest.raises(ValueError, match="GB"):

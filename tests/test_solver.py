@@ -181,3 +181,24 @@ def test_torque_changes_with_pivot_as_r_cross_f():
     dp = np.array([0, 0, 0.015]) - np.array([0.01, 0.0, 0.0])
     np.testing.assert_allclose(t2.sum(0), t.sum(0) + np.cross(dp, f.sum(0)), rtol=1e-10, atol=1e-15)
     assert np.linalg.norm(sol.torque(iron, about=(0, 0, 0.015))) > 0
+
+
+def test_particles_on_a_lattice_use_the_fft_path():
+    # particles at their initial lattice positions (a staircase droplet) are detected as a
+    # lattice; after a random displacement they are not, and the dense blocks take over
+    chi = lattice_sphere_chi(12, 0.5)
+    h = 0.5e-3
+    idx = np.argwhere(chi > 0)
+    centers = (idx - 5.5) * h
+    magnet = fx.CuboidMagnet(center=(0, 0, -0.019), size=(0.01,) * 3, polarization=(0, 0, 0.2))
+    on = fx.ElementSet(centers, h, 0.5)
+    sys_on = fx.MagneticSystem(sources=[magnet], bodies=[on])
+    assert sys_on.check_fast_operator() < 1e-12
+    a = sys_on.solve("fft", tolerance=1e-12)
+    b = sys_on.solve("dense-lu")
+    np.testing.assert_allclose(a.magnetization(), b.magnetization(), rtol=0, atol=1e-9 * np.abs(b.magnetization()).max())
+    assert sys_on.solve().report["method"] == "Fft"  # auto picks the lattice path
+    moved = fx.ElementSet(centers + np.random.default_rng(3).uniform(-0.1, 0.1, centers.shape) * h, h, 0.5)
+    sys_off = fx.MagneticSystem(sources=[magnet], bodies=[moved])
+    assert sys_off.check_fast_operator() < 1e-12
+    assert sys_off.solve().report["method"] == "DenseGmres"

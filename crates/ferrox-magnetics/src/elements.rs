@@ -28,8 +28,77 @@ pub struct Body {
     pub name: String,
     pub start: usize,
     pub end: usize,
-    /// Set when the body's elements are the cells of a lattice in x-fastest order.
+    /// Set when the body's elements sit on a lattice of identical cuboid cells.
     pub lattice: Option<Lattice>,
+    /// For a lattice body: each element's flat lattice index `ix + nx (iy + ny iz)`; `None`
+    /// when the elements are all the lattice's cells in that order (a block).
+    pub lattice_index: Option<Vec<usize>>,
+}
+
+impl Body {
+    /// Lattice coordinates of element `e` (global index) of a lattice body.
+    #[inline(always)]
+    pub fn lattice_coords(&self, e: usize) -> (usize, usize, usize) {
+        let lat = self.lattice.expect("lattice body");
+        let flat = match &self.lattice_index {
+            Some(idx) => idx[e - self.start],
+            None => e - self.start,
+        };
+        (flat % lat.dims[0], (flat / lat.dims[0]) % lat.dims[1], flat / (lat.dims[0] * lat.dims[1]))
+    }
+}
+
+/// Lattice detection for a set of cuboid elements: all the same size, centres at integer
+/// multiples of that size from a common origin (to 1e-9 of a cell), no two in one cell, and
+/// the bounding lattice at most `MAX_FILL_RATIO` times larger than the set (a sparse set is
+/// cheaper dense). Particles at their initial lattice positions are such a set.
+pub const MAX_FILL_RATIO: usize = 8;
+
+fn detect_lattice(centers: &[Vec3], sizes: &[Vec3]) -> Option<(Lattice, Vec<usize>)> {
+    let n = centers.len();
+    if n < 8 {
+        return None;
+    }
+    let s = sizes[0];
+    if sizes.iter().any(|v| (0..3).any(|d| (v[d] - s[d]).abs() > 1e-12 * s[d])) {
+        return None;
+    }
+    let mut lo = [f64::INFINITY; 3];
+    for c in centers {
+        for d in 0..3 {
+            lo[d] = lo[d].min(c[d]);
+        }
+    }
+    let mut dims = [0usize; 3];
+    let mut coords = Vec::with_capacity(n);
+    for c in centers {
+        let mut k = [0usize; 3];
+        for d in 0..3 {
+            let q = (c[d] - lo[d]) / s[d];
+            let r = q.round();
+            if (q - r).abs() > 1e-9 || r > 1e7 {
+                return None;
+            }
+            k[d] = r as usize;
+            dims[d] = dims[d].max(k[d] + 1);
+        }
+        coords.push(k);
+    }
+    let total = dims[0].checked_mul(dims[1])?.checked_mul(dims[2])?;
+    if total > MAX_FILL_RATIO * n {
+        return None;
+    }
+    let mut seen = vec![false; total];
+    let mut index = Vec::with_capacity(n);
+    for k in coords {
+        let f = k[0] + dims[0] * (k[1] + dims[1] * k[2]);
+        if seen[f] {
+            return None;
+        }
+        seen[f] = true;
+        index.push(f);
+    }
+    Some((Lattice { origin: lo, spacing: s, dims }, index))
 }
 
 /// Structure-of-arrays storage of all magnetizable elements of a system.
@@ -107,6 +176,7 @@ impl Elements {
             start,
             end: self.len(),
             lattice: Some(Lattice { origin, spacing, dims: cells }),
+            lattice_index: None,
         });
         Ok(b)
     }
@@ -144,7 +214,14 @@ impl Elements {
             self.chi.push(chi[i]);
             self.body_of.push(b);
         }
-        self.bodies.push(Body { name: name.to_string(), start, end: self.len(), lattice: None });
+        let (lattice, lattice_index) = match shape {
+            Shape::Cuboid => match detect_lattice(centers, sizes) {
+                Some((l, idx)) => (Some(l), Some(idx)),
+                None => (None, None),
+            },
+            Shape::Sphere => (None, None),
+        };
+        self.bodies.push(Body { name: name.to_string(), start, end: self.len(), lattice, lattice_index });
         Ok(b)
     }
 

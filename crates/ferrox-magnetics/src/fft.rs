@@ -179,8 +179,10 @@ impl LatticeConvolution {
         LatticeConvolution { dims: lat.dims, fft, kernel }
     }
 
-    /// `h = N * m` for the lattice's cells (x fastest), `m` and `h` as (cells, 3) rows.
-    pub fn apply(&self, m: &[[f64; 3]], h: &mut [[f64; 3]]) {
+    /// `h = N * m` for elements on the lattice, `m` and `h` as (elements, 3) rows: all cells
+    /// in x-fastest order when `index` is `None`, else element `e` in cell `index[e]`
+    /// (flat `ix + nx (iy + ny iz)`), the other cells empty.
+    pub fn apply(&self, m: &[[f64; 3]], h: &mut [[f64; 3]], index: Option<&[usize]>) {
         let [nx, ny, nz] = self.dims;
         let p = self.fft.p;
         let total = p[0] * p[1] * p[2];
@@ -189,10 +191,20 @@ impl LatticeConvolution {
             .into_par_iter()
             .map(|c| {
                 let mut real = vec![0.0f64; total];
-                for iz in 0..nz {
-                    for iy in 0..ny {
-                        for ix in 0..nx {
-                            real[ix + p[0] * (iy + p[1] * iz)] = m[ix + nx * (iy + ny * iz)][c];
+                match index {
+                    None => {
+                        for iz in 0..nz {
+                            for iy in 0..ny {
+                                for ix in 0..nx {
+                                    real[ix + p[0] * (iy + p[1] * iz)] = m[ix + nx * (iy + ny * iz)][c];
+                                }
+                            }
+                        }
+                    }
+                    Some(idx) => {
+                        for (e, &f) in idx.iter().enumerate() {
+                            let (ix, iy, iz) = (f % nx, (f / nx) % ny, f / (nx * ny));
+                            real[ix + p[0] * (iy + p[1] * iz)] = m[e][c];
                         }
                     }
                 }
@@ -219,13 +231,20 @@ impl LatticeConvolution {
                 real
             })
             .collect();
-        h.par_chunks_mut(nx).enumerate().for_each(|(row, hs)| {
-            let iy = row % ny;
-            let iz = row / ny;
-            for (ix, hv) in hs.iter_mut().enumerate() {
-                let idx = ix + p[0] * (iy + p[1] * iz);
-                *hv = [outs[0][idx], outs[1][idx], outs[2][idx]];
-            }
-        });
+        match index {
+            None => h.par_chunks_mut(nx).enumerate().for_each(|(row, hs)| {
+                let iy = row % ny;
+                let iz = row / ny;
+                for (ix, hv) in hs.iter_mut().enumerate() {
+                    let idx = ix + p[0] * (iy + p[1] * iz);
+                    *hv = [outs[0][idx], outs[1][idx], outs[2][idx]];
+                }
+            }),
+            Some(idx) => h.par_iter_mut().zip(idx.par_iter()).for_each(|(hv, &f)| {
+                let (ix, iy, iz) = (f % nx, (f / nx) % ny, f / (nx * ny));
+                let g = ix + p[0] * (iy + p[1] * iz);
+                *hv = [outs[0][g], outs[1][g], outs[2][g]];
+            }),
+        }
     }
 }

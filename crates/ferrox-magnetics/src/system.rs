@@ -267,21 +267,17 @@ impl MagneticSystem {
             let xi = el.centers[i];
             let chi = el.chi[i];
             let bi = el.body_of[i];
-            let lat_i = el.bodies[bi].lattice.map(|l| (l, el.bodies[bi].start));
-            let coords = |e: usize, start: usize, dims: [usize; 3]| {
-                let l = e - start;
-                (l % dims[0], (l / dims[0]) % dims[1], l / (dims[0] * dims[1]))
-            };
+            let body = &el.bodies[bi];
             for j in 0..n {
-                let t = match (lat_i, el.body_of[j] == bi) {
-                    (Some((lat, start)), true) => {
-                        let (ii, ij, ik) = coords(i, start, lat.dims);
-                        let (ji, jj, jk) = coords(j, start, lat.dims);
-                        let [nx, ny, _] = lat.dims;
+                let t = match (body.lattice, el.body_of[j] == bi) {
+                    (Some(lat), true) => {
+                        let (ii, ij, ik) = body.lattice_coords(i);
+                        let (ji, jj, jk) = body.lattice_coords(j);
+                        let [nx, ny, nz] = lat.dims;
                         let (sx, sy) = (2 * nx - 1, 2 * ny - 1);
                         let ox = ii + nx - 1 - ji;
                         let oy = ij + ny - 1 - jj;
-                        let oz = ik + lat.dims[2] - 1 - jk;
+                        let oz = ik + nz - 1 - jk;
                         caches[bi].as_ref().unwrap()[ox + sx * (oy + sy * oz)]
                     }
                     _ => el.tensor(j, xi),
@@ -582,7 +578,7 @@ impl LinearOperator for DenseOp<'_> {
 /// block (`3 n_a x 3 n_b`, row-major).
 pub struct BlockOperator<'a> {
     sys: &'a MagneticSystem,
-    lattices: Vec<(usize, usize, crate::fft::LatticeConvolution)>,
+    lattices: Vec<(usize, usize, Option<&'a [usize]>, crate::fft::LatticeConvolution)>,
     dense: Vec<(std::ops::Range<usize>, std::ops::Range<usize>, Vec<f64>)>,
 }
 
@@ -595,7 +591,8 @@ impl<'a> BlockOperator<'a> {
             for (b, bb) in el.bodies.iter().enumerate() {
                 if a == b {
                     if let Some(lat) = ba.lattice {
-                        lattices.push((ba.start, ba.end, crate::fft::LatticeConvolution::new(&lat, el.half[ba.start])));
+                        let conv = crate::fft::LatticeConvolution::new(&lat, el.half[ba.start]);
+                        lattices.push((ba.start, ba.end, ba.lattice_index.as_deref(), conv));
                         continue;
                     }
                 }
@@ -623,9 +620,9 @@ impl<'a> BlockOperator<'a> {
         let n = self.sys.elements.len();
         let xr: &[[f64; 3]] = x.as_chunks::<3>().0;
         let mut h = vec![[0.0f64; 3]; n];
-        for (start, end, conv) in &self.lattices {
+        for (start, end, index, conv) in &self.lattices {
             let mut part = vec![[0.0f64; 3]; end - start];
-            conv.apply(&xr[*start..*end], &mut part);
+            conv.apply(&xr[*start..*end], &mut part, *index);
             h[*start..*end].iter_mut().zip(&part).for_each(|(a, b)| {
                 a[0] += b[0];
                 a[1] += b[1];
