@@ -18,6 +18,7 @@ from .magnetics import (
     SoftBlock,
     SolverError,
     SphereMagnet,
+    d_m,
 )
 
 try:
@@ -27,5 +28,5 @@ except PackageNotFoundError:  # running from a source tree
 
 __all__ = [
     "MU0", "BoxConductor", "CircularCoil", "CuboidMagnet", "ElementSet", "MagneticSolution",
-    "MagneticSystem", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__",
+    "MagneticSystem", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__", "d_m",
 ]

@@ -26,7 +26,7 @@ SolverError = _core.SolverError
 
 __all__ = [
     "MU0", "SolverError", "CuboidMagnet", "SphereMagnet", "BoxConductor", "RectangularCoil",
-    "CircularCoil", "SoftBlock", "ElementSet", "MagneticSystem", "MagneticSolution",
+    "CircularCoil", "SoftBlock", "ElementSet", "MagneticSystem", "MagneticSolution", "d_m",
 ]
 
 
@@ -267,13 +267,30 @@ class MagneticSystem:
         return float(self._core.check_fast_operator())
 
     def solve(self, method: str = "auto", *, tolerance: float = 1e-10, restart: int = 200,
-              max_iterations: int = 3000) -> "MagneticSolution":
+              max_iterations: int = 3000, voxel: float | None = None, min_particles: int = 1,
+              inner: str = "auto") -> "MagneticSolution":
         """Solves for the element magnetizations. ``method``: "auto" (dense LU up to 1500
         unknowns; above, "fft" when lattice bodies hold at least half the elements, else
         "dense-gmres"), "dense-lu", "dense-gmres", "fft" (matrix-free GMRES: FFT convolution
         inside each SoftBlock, dense blocks between bodies). GMRES stops at relative residual
-        ``tolerance``."""
+        ``tolerance``.
+
+        ``method="grouped"`` groups the particles of every ElementSet into voxels of edge
+        ``voxel`` [m] (thesis Sec. 2.2.4), drops voxels with fewer than ``min_particles``,
+        solves the voxels (with ``inner`` as the method) and interpolates back to the
+        particles by quadratic least squares over each voxel's 26 neighbours; SoftBlocks are
+        solved as they are. The report adds voxel counts."""
         _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        if method == "grouped":
+            if voxel is None:
+                raise ValueError("method 'grouped' needs voxel = the voxel edge length in metres")
+            v = _scalar("voxel", voxel, lo=0.0, lo_open=True)
+            if int(min_particles) != min_particles or min_particles < 1:
+                raise ValueError(f"invalid min_particles = {min_particles!r}: an integer >= 1")
+            report, state = self._core.solve_grouped(v, int(min_particles), inner, tolerance, int(restart), int(max_iterations))
+            return MagneticSolution(self, state, dict(report))
+        if voxel is not None:
+            raise ValueError(f"voxel = {voxel!r} is only used by method 'grouped' (method = {method!r})")
         report, state = self._core.solve(method, tolerance, int(restart), int(max_iterations))
         return MagneticSolution(self, state, dict(report))
 
@@ -281,6 +298,14 @@ class MagneticSystem:
         """The fields of the sources alone, every body unmagnetized."""
         return MagneticSolution(self, self._core.unsolved(), {})
 
+
+
+def d_m(a, b) -> float:
+    """D_M of thesis eq. 2.65: 1 - the Pearson correlation of two flattened magnetization
+    fields ``a``, ``b`` of shape (n, 3) (0 = identical). Any consistent unit."""
+    pa, _ = _points("a", a)
+    pb, _ = _points("b", b)
+    return float(_core.d_m(pa, pb))
 
 
 @dataclass

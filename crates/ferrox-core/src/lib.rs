@@ -4,6 +4,7 @@
 
 pub mod error;
 pub mod krylov;
+pub mod lsq;
 pub mod vec3;
 
 pub use error::{FerroxError, Result};

@@ -6,6 +6,7 @@
 
 pub mod elements;
 pub mod fft;
+pub mod grouping;
 pub mod kernels;
 pub mod sources;
 pub mod system;

@@ -310,6 +310,11 @@ impl MagneticSystem {
     /// Solves for the element magnetizations.
     pub fn solve(&self, opts: &SolveOptions) -> Result<Solution<'_>> {
         self.validate()?;
+        self.solve_unchecked(opts)
+    }
+
+    /// [`Self::solve`] without the overlap checks (for derived systems, e.g. grouping voxels).
+    pub fn solve_unchecked(&self, opts: &SolveOptions) -> Result<Solution<'_>> {
         let n = self.elements.len();
         let dim = 3 * n;
         let method = match opts.method {

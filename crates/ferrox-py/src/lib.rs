@@ -143,6 +143,26 @@ fn boxes_out<'py>(
     (out3(py, centers), out3(py, sizes), out33(py, rots), out3(py, js))
 }
 
+fn parse_method(method: &str) -> PyResult<mag::Method> {
+    Ok(match method {
+        "auto" => mag::Method::Auto,
+        "dense-lu" | "lu" => mag::Method::DenseLu,
+        "dense-gmres" | "gmres" => mag::Method::DenseGmres,
+        "fft" => mag::Method::Fft,
+        other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense-lu', 'dense-gmres', 'fft', 'grouped'"))),
+    })
+}
+
+/// D_M (thesis eq. 2.65): 1 - Pearson correlation of two flattened (n, 3) magnetizations.
+#[pyfunction]
+fn d_m(a: PyReadonlyArray2<f64>, b: PyReadonlyArray2<f64>) -> PyResult<f64> {
+    let (a, b) = (rows3("a", &a)?, rows3("b", &b)?);
+    if a.len() != b.len() || a.is_empty() {
+        return Err(PyValueError::new_err(format!("invalid arrays: {} and {} rows, expected equal and >= 1", a.len(), b.len())));
+    }
+    Ok(mag::grouping::d_m(&a, &b))
+}
+
 /// A magnetic system under construction. Python's `ferrox.MagneticSystem` drives it;
 /// `solve()` returns a [`Solved`] snapshot, so later solves never change earlier results.
 #[pyclass(module = "ferrox._core")]
@@ -237,13 +257,7 @@ impl System {
     /// Solves; returns (report dict, Solved). `method`: "auto", "dense-lu", "dense-gmres", "fft".
     #[pyo3(signature = (method="auto", tolerance=1e-10, restart=200, max_iterations=3000))]
     fn solve<'py>(&self, py: Python<'py>, method: &str, tolerance: f64, restart: usize, max_iterations: usize) -> PyResult<(Bound<'py, PyDict>, Solved)> {
-        let method = match method {
-            "auto" => mag::Method::Auto,
-            "dense-lu" | "lu" => mag::Method::DenseLu,
-            "dense-gmres" | "gmres" => mag::Method::DenseGmres,
-            "fft" => mag::Method::Fft,
-            other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense-lu', 'dense-gmres', 'fft'"))),
-        };
+        let method = parse_method(method)?;
         let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations } };
         opts.gmres.validate().map_err(to_py)?;
         let sys = Arc::new(self.system());
@@ -255,6 +269,30 @@ impl System {
         d.set_item("relative_residual", report.relative_residual)?;
         d.set_item("assembly_seconds", report.assembly_seconds)?;
         d.set_item("solve_seconds", report.solve_seconds)?;
+        Ok((d, Solved { sys, m }))
+    }
+
+    /// Solves with grouping (voxels of edge `voxel` [m]); returns (report dict, Solved).
+    #[pyo3(signature = (voxel, min_particles=1, method="auto", tolerance=1e-10, restart=200, max_iterations=3000))]
+    #[allow(clippy::too_many_arguments)]
+    fn solve_grouped<'py>(&self, py: Python<'py>, voxel: f64, min_particles: usize, method: &str, tolerance: f64, restart: usize, max_iterations: usize) -> PyResult<(Bound<'py, PyDict>, Solved)> {
+        let method = parse_method(method)?;
+        let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations } };
+        opts.gmres.validate().map_err(to_py)?;
+        let g = mag::grouping::GroupingOptions { voxel, min_particles };
+        let sys = Arc::new(self.system());
+        let t0 = std::time::Instant::now();
+        let (m, report, grep) = py.allow_threads(|| sys.solve_grouped(&opts, &g)).map_err(to_py)?;
+        let d = PyDict::new(py);
+        d.set_item("method", format!("Grouped+{:?}", report.method))?;
+        d.set_item("unknowns", report.unknowns)?;
+        d.set_item("iterations", report.iterations)?;
+        d.set_item("relative_residual", report.relative_residual)?;
+        d.set_item("voxels", grep.voxels)?;
+        d.set_item("dropped_voxels", grep.dropped_voxels)?;
+        d.set_item("particles_in_dropped_voxels", grep.particles_in_dropped_voxels)?;
+        d.set_item("constant_voxels", grep.constant_voxels)?;
+        d.set_item("seconds", t0.elapsed().as_secs_f64())?;
         Ok((d, Solved { sys, m }))
     }
 
@@ -343,6 +381,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(cuboid_third_derivatives, m)?)?;
     m.add_function(wrap_pyfunction!(rectangular_coil_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(circular_coil_boxes, m)?)?;
+    m.add_function(wrap_pyfunction!(d_m, m)?)?;
     m.add_class::<System>()?;
     m.add_class::<Solved>()?;
     m.add("SolverError", m.py().get_type::<SolverError>())?;

@@ -1,0 +1,274 @@
+//! Grouping (thesis Sec. 2.2.4): particles are binned into voxels, each voxel with enough
+//! particles becomes one cuboid element, the voxel system is solved, and the voxel
+//! magnetizations are interpolated back to the particles by a quadratic least-squares fit
+//! over the voxel and its 26 neighbours (eqs. 2.61-2.64), constant where fewer than 10
+//! neighbours hold particles.
+//!
+//! Partly filled voxels (decision, the thesis is silent): a voxel's element is the bounding
+//! box of its particles' cells (the whole voxel when they fill it), with the particles'
+//! volume-weighted susceptibility times the box's fill fraction
+//! `phi = (sum of particle volumes) / box volume` (capped at 1). A free surface cutting a
+//! voxel thus keeps its place and the material its density; a voxel-sized element with a
+//! diluted susceptibility instead (the plain volume-fraction rule) would spread the material
+//! over the whole voxel, which for a half-full surface layer in a normal field overstates its
+//! magnetization by (1 + chi) / (1 + chi/2) (20% at chi = 0.5; tested). The fit and the
+//! particle values use the material magnetization `M_element / phi`. Full voxels form a
+//! lattice (FFT path); the partial ones are a second set.
+//!
+//! Particles in dropped voxels (fewer than `min_particles`) take the material magnetization
+//! of their nearest kept neighbour voxel, or, with none, that of a lone particle in the
+//! source field, `chi H / (1 + chi N_self)`.
+//!
+//! Lattice bodies (blocks) are not grouped: they are solved together with the voxels.
+
+use crate::elements::{Elements, Shape};
+use crate::system::{MagneticSystem, SolveOptions, SolveReport};
+use ferrox_core::error::{FerroxError, Result};
+use ferrox_core::lsq::{eval_quadratic, fit_quadratic};
+use ferrox_core::vec3::Vec3;
+use std::collections::HashMap;
+
+#[derive(Debug, Clone, Copy)]
+pub struct GroupingOptions {
+    /// Voxel edge length [m].
+    pub voxel: f64,
+    /// Voxels with fewer particles are dropped.
+    pub min_particles: usize,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct GroupingReport {
+    pub voxels: usize,
+    pub dropped_voxels: usize,
+    pub particles_in_dropped_voxels: usize,
+    /// Voxels whose interpolation fell back to a constant (fewer than 10 usable neighbours).
+    pub constant_voxels: usize,
+}
+
+/// Elements of the system that grouping applies to: those of bodies not built as blocks.
+fn groupable(el: &Elements) -> Vec<bool> {
+    let mut g = vec![false; el.len()];
+    for b in &el.bodies {
+        let is_block = b.lattice.is_some() && b.lattice_index.is_none();
+        if !is_block {
+            g[b.start..b.end].iter_mut().for_each(|v| *v = true);
+        }
+    }
+    g
+}
+
+impl MagneticSystem {
+    /// Solves with grouping; returns the magnetization of every element of this system.
+    pub fn solve_grouped(&self, opts: &SolveOptions, gopts: &GroupingOptions) -> Result<(Vec<Vec3>, SolveReport, GroupingReport)> {
+        self.validate()?;
+        if !(gopts.voxel.is_finite() && gopts.voxel > 0.0) {
+            return Err(FerroxError::invalid("voxel", gopts.voxel, "finite and > 0 (metres)"));
+        }
+        if gopts.min_particles < 1 {
+            return Err(FerroxError::invalid("min_particles", gopts.min_particles, ">= 1"));
+        }
+        let el = &self.elements;
+        let grp = groupable(el);
+        let parts: Vec<usize> = (0..el.len()).filter(|&i| grp[i]).collect();
+        if parts.is_empty() {
+            return Err(FerroxError::invalid("method", "'grouped'", "a system with particle sets (ElementSet) to group"));
+        }
+        let h = gopts.voxel;
+        // voxel faces start at the particles' lowest cell faces, so a voxel of k particle
+        // sizes holds whole particles (a grid through particle centres would shift every
+        // voxel by half a particle from the particles it holds)
+        let mut lo = [f64::INFINITY; 3];
+        for &i in &parts {
+            for d in 0..3 {
+                lo[d] = lo[d].min(el.centers[i][d] - el.half[i][d]);
+            }
+        }
+        let key = |p: Vec3| -> [i64; 3] { [((p[0] - lo[0]) / h).floor() as i64, ((p[1] - lo[1]) / h).floor() as i64, ((p[2] - lo[2]) / h).floor() as i64] };
+        let mut bins: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
+        for &i in &parts {
+            bins.entry(key(el.centers[i])).or_default().push(i);
+        }
+        let mut keys: Vec<[i64; 3]> = bins.keys().copied().collect();
+        keys.sort(); // deterministic order
+        let mut kept: Vec<[i64; 3]> = Vec::new();
+        let mut phi = Vec::new();
+        let mut chi = Vec::new();
+        let mut boxes: Vec<(Vec3, Vec3)> = Vec::new(); // (centre, size) of each kept voxel's element
+        let mut rep = GroupingReport::default();
+        for k in &keys {
+            let members = &bins[k];
+            if members.len() < gopts.min_particles {
+                rep.dropped_voxels += 1;
+                rep.particles_in_dropped_voxels += members.len();
+                continue;
+            }
+            let vol: f64 = members.iter().map(|&i| el.volume(i)).sum();
+            let chi_mean = members.iter().map(|&i| el.volume(i) * el.chi[i]).sum::<f64>() / vol;
+            // bounding box of the members' cells, clipped to the voxel
+            let vlo = [lo[0] + k[0] as f64 * h, lo[1] + k[1] as f64 * h, lo[2] + k[2] as f64 * h];
+            let (mut bl, mut bh) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for &i in members {
+                for d in 0..3 {
+                    bl[d] = bl[d].min(el.centers[i][d] - el.half[i][d]).max(vlo[d]);
+                    bh[d] = bh[d].max(el.centers[i][d] + el.half[i][d]).min(vlo[d] + h);
+                }
+            }
+            // snap to the full voxel when within 1e-9 of it, so full voxels stay a lattice
+            for d in 0..3 {
+                if (bl[d] - vlo[d]).abs() <= 1e-9 * h {
+                    bl[d] = vlo[d];
+                }
+                if (bh[d] - vlo[d] - h).abs() <= 1e-9 * h {
+                    bh[d] = vlo[d] + h;
+                }
+            }
+            let size = [bh[0] - bl[0], bh[1] - bl[1], bh[2] - bl[2]];
+            let vbox = size[0] * size[1] * size[2];
+            let f = (vol / vbox).min(1.0);
+            kept.push(*k);
+            phi.push(f);
+            chi.push(f * chi_mean);
+            boxes.push(([(bl[0] + bh[0]) / 2.0, (bl[1] + bh[1]) / 2.0, (bl[2] + bh[2]) / 2.0], size));
+        }
+        rep.voxels = kept.len();
+        // the coarse system: the sources, the blocks as they are, the voxels as one set
+        let mut coarse = Elements::default();
+        let mut block_map: Vec<(usize, usize)> = Vec::new(); // (coarse start, original start) per block
+        for b in &el.bodies {
+            if b.lattice.is_some() && b.lattice_index.is_none() {
+                let start = coarse.len();
+                for i in b.start..b.end {
+                    coarse.centers.push(el.centers[i]);
+                    coarse.half.push(el.half[i]);
+                    coarse.shape.push(el.shape[i]);
+                    coarse.chi.push(el.chi[i]);
+                    coarse.body_of.push(coarse.bodies.len());
+                }
+                let mut nb = b.clone();
+                nb.start = start;
+                nb.end = coarse.len();
+                coarse.bodies.push(nb);
+                block_map.push((start, b.start));
+            }
+        }
+        // full voxels (a lattice: FFT path) and partial ones as two sets; `slot[v]` is the
+        // coarse element of kept voxel v
+        let full: Vec<usize> = (0..kept.len()).filter(|&v| boxes[v].1.iter().all(|&x| x == h)).collect();
+        let partial: Vec<usize> = (0..kept.len()).filter(|&v| boxes[v].1.iter().any(|&x| x != h)).collect();
+        let mut slot = vec![0usize; kept.len()];
+        for (name, group) in [("voxels", &full), ("partial voxels", &partial)] {
+            if group.is_empty() {
+                continue;
+            }
+            let start = coarse.len();
+            let centers: Vec<Vec3> = group.iter().map(|&v| boxes[v].0).collect();
+            let sizes: Vec<Vec3> = group.iter().map(|&v| boxes[v].1).collect();
+            let chis: Vec<f64> = group.iter().map(|&v| chi[v]).collect();
+            coarse.add_set(name, &centers, &sizes, &chis, Shape::Cuboid)?;
+            for (j, &v) in group.iter().enumerate() {
+                slot[v] = start + j;
+            }
+        }
+        // voxels may overlap blocks or magnets that particles only touched: the overlap check
+        // of the coarse system is skipped on purpose (validate ran on the particles)
+        let sys = MagneticSystem { sources: self.sources.clone(), elements: coarse };
+        let sol = if sys.elements.is_empty() {
+            crate::system::Solution::from_magnetization(&sys, vec![])
+        } else {
+            sys.solve_unchecked(opts)?
+        };
+        let mut m = vec![[0.0; 3]; el.len()];
+        for b in &el.bodies {
+            if let Some(&(cs, os)) = block_map.iter().find(|(_, os)| *os == b.start) {
+                for i in b.start..b.end {
+                    m[i] = sol.m[cs + (i - os)];
+                }
+            }
+        }
+        // material magnetization of each kept voxel
+        let index: HashMap<[i64; 3], usize> = kept.iter().enumerate().map(|(v, k)| (*k, v)).collect();
+        let mat: Vec<Vec3> = (0..kept.len())
+            .map(|v| {
+                let mv = sol.m[slot[v]];
+                [mv[0] / phi[v], mv[1] / phi[v], mv[2] / phi[v]]
+            })
+            .collect();
+        for (v, k) in kept.iter().enumerate() {
+            // samples at the element centres, in voxel units relative to this voxel's element
+            let c = boxes[v].0;
+            let mut pts = Vec::with_capacity(27);
+            let mut vals = Vec::with_capacity(27);
+            for dz in -1..=1i64 {
+                for dy in -1..=1i64 {
+                    for dx in -1..=1i64 {
+                        if let Some(&u) = index.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                            let cu = boxes[u].0;
+                            pts.push([(cu[0] - c[0]) / h, (cu[1] - c[1]) / h, (cu[2] - c[2]) / h]);
+                            vals.push(mat[u]);
+                        }
+                    }
+                }
+            }
+            let fit = fit_quadratic(&pts, None, &vals);
+            if fit.is_none() {
+                rep.constant_voxels += 1;
+            }
+            for &i in &bins[k] {
+                m[i] = match &fit {
+                    Some(coef) => {
+                        let p = el.centers[i];
+                        eval_quadratic(coef, [(p[0] - c[0]) / h, (p[1] - c[1]) / h, (p[2] - c[2]) / h])
+                    }
+                    None => mat[v],
+                };
+            }
+        }
+        // particles of dropped voxels
+        for k in &keys {
+            if index.contains_key(k) {
+                continue;
+            }
+            let mut best: Option<(i64, usize)> = None;
+            for dz in -1..=1i64 {
+                for dy in -1..=1i64 {
+                    for dx in -1..=1i64 {
+                        if let Some(&u) = index.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                            let d = dx * dx + dy * dy + dz * dz;
+                            if best.is_none_or(|(bd, _)| d < bd) {
+                                best = Some((d, u));
+                            }
+                        }
+                    }
+                }
+            }
+            for &i in &bins[k] {
+                m[i] = match best {
+                    Some((_, u)) => mat[u],
+                    None => {
+                        let hsrc = sys.source_h(el.centers[i]);
+                        let t = el.tensor(i, el.centers[i]);
+                        let c = el.chi[i];
+                        [c * hsrc[0] / (1.0 + c * t[0]), c * hsrc[1] / (1.0 + c * t[1]), c * hsrc[2] / (1.0 + c * t[2])]
+                    }
+                };
+            }
+        }
+        Ok((m, sol.report, rep))
+    }
+}
+
+/// D_M of thesis eq. 2.65: one minus the Pearson correlation of two flattened magnetization
+/// fields (0 = identical up to an affine map of the values).
+pub fn d_m(a: &[Vec3], b: &[Vec3]) -> f64 {
+    let n = (3 * a.len()) as f64;
+    let fa: Vec<f64> = a.iter().flatten().copied().collect();
+    let fb: Vec<f64> = b.iter().flatten().copied().collect();
+    let (ma, mb) = (fa.iter().sum::<f64>() / n, fb.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in fa.iter().zip(&fb) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    1.0 - sab / (saa.sqrt() * sbb.sqrt())
+}

@@ -1,0 +1,109 @@
+"""Grouping (thesis Sec. 2.2.4) and the accuracy metric D_M (eq. 2.65), cross-checked
+against the ungrouped solve of the same particles:
+
+- D_M: 0 for identical fields, invariant to scale, 1 for uncorrelated ones;
+- a droplet of lattice particles: D_M(grouped, ungrouped) small, interior much smaller than
+  surface (the staircase surface's cell-scale variation is what a voxel fit cannot hold);
+- partly filled voxels (an element on the particles' bounding box, with its fill fraction):
+  the total moment of a slab whose top voxel layer is half full stays within 1% of the
+  ungrouped moment;
+- dropped voxels: particles there still get a finite, sensible magnetization.
+"""
+
+import numpy as np
+import pytest
+
+import ferrox as fx
+from ferrox.validation.reference import lattice_sphere_chi
+
+
+def test_d_m_basic_properties(rng):
+    a = rng.normal(size=(100, 3))
+    assert fx.d_m(a, a) == pytest.approx(0.0, abs=1e-15)
+    assert fx.d_m(a, 3.0 * a + 1.0) == pytest.approx(0.0, abs=1e-14)  # Pearson: affine-invariant
+    assert fx.d_m(a, -a) == pytest.approx(2.0)
+    b = rng.normal(size=(100000, 3))
+    c = rng.normal(size=(100000, 3))
+    assert abs(fx.d_m(b, c) - 1.0) < 0.02
+    with pytest.raises(ValueError):
+        fx.d_m(a, a[:10])
+
+
+def _droplet(n=16, h=0.5e-3):
+    idx = np.argwhere(lattice_sphere_chi(n, 1.0) > 0)
+    return (idx - (n - 1) / 2) * h
+
+
+def test_grouped_droplet_against_ungrouped():
+    centers = _droplet()
+    magnet = fx.CuboidMagnet(center=(0, 0, -0.017), size=(0.01,) * 3, coercivity=159155.0, direction=(0, 0, 1))
+    drop = fx.ElementSet(centers, 0.5e-3, 0.5)
+    system = fx.MagneticSystem(sources=[magnet], bodies=[drop])
+    ref = system.solve("fft", tolerance=1e-12)
+    g = system.solve("grouped", voxel=1e-3)
+    # a 16-particle-wide droplet in 1 mm voxels: at most the 8^3 bounding voxels, at least
+    # the 4^3 interior ones
+    assert 64 < g.report["voxels"] < 512
+    assert g.report["dropped_voxels"] == 0 and g.report["constant_voxels"] == 0
+    Mr, Mg = ref.magnetization(drop), g.magnetization(drop)
+    dm = fx.d_m(Mr, Mg)
+    r = np.linalg.norm(centers, axis=1)
+    inner = r < 0.6 * r.max()
+    dm_inner = fx.d_m(Mr[inner], Mg[inner])
+    # measured 1.5e-3 overall and 1.6e-5 inside (docs/validation.md): the surface cells of a
+    # staircase droplet vary cell by cell (|M| spread 40%) and a voxel fit smooths that out
+    assert dm < 3e-3
+    assert dm_inner < 1e-4
+    assert dm_inner < dm / 10
+    # the field outside changes little: B 2 mm above the droplet within 1%
+    p = np.array([[0, 0, r.max() + 2e-3], [0.003, 0, r.max() + 2e-3]])
+    np.testing.assert_allclose(g.B(p), ref.B(p), rtol=0, atol=1e-2 * np.abs(ref.B(p)).max())
+
+
+def test_partly_filled_voxels_keep_the_moment():
+    # a slab 4 x 4 voxels wide and 1.5 voxels thick: the top voxel layer is half full
+    h = 0.5e-3
+    ii, jj, kk = np.meshgrid(np.arange(8), np.arange(8), np.arange(3), indexing="ij")
+    centers = (np.column_stack([ii.ravel(), jj.ravel(), kk.ravel()]) + 0.5) * h
+    slab = fx.ElementSet(centers, h, 0.5)
+    system = fx.MagneticSystem(bodies=[slab], applied_H=(0, 0, 1000.0))
+    ref = system.solve("dense-lu")
+    g = system.solve("grouped", voxel=1e-3)
+    assert g.report["voxels"] == 4 * 4 * 2
+    moment_ref = ref.magnetization(slab).sum(0)[2]
+    moment_g = g.magnetization(slab).sum(0)[2]
+    # bounding-box rule: measured -0.36%. A voxel-sized element with a halved susceptibility
+    # (plain volume fraction) gave +5.5% here: it spreads the top layer's material over the
+    # whole voxel, and in a normal field its material magnetization rises by
+    # (1 + chi)/(1 + chi/2) = 1.2
+    assert moment_g == pytest.approx(moment_ref, rel=1e-2)
+
+
+def test_dropped_voxels_give_finite_magnetizations():
+    h = 0.5e-3
+    dense = (np.argwhere(np.ones((4, 4, 4))) + 0.5) * h
+    stray = np.array([[5.25e-3, 0.25e-3, 0.25e-3]])  # alone in its voxel, far from the rest
+    cloud = fx.ElementSet(np.vstack([dense, stray]), h, 2.0)
+    system = fx.MagneticSystem(bodies=[cloud], applied_H=(0, 0, 1000.0))
+    g = system.solve("grouped", voxel=1e-3, min_particles=2)
+    assert g.report["dropped_voxels"] == 1 and g.report["particles_in_dropped_voxels"] == 1
+    m = g.magnetization(cloud)
+    assert np.all(np.isfinite(m))
+    # the stray particle, with no kept neighbour, is a lone cube in the applied field
+    assert m[-1, 2] == pytest.approx(2.0 * 1000.0 / (1 + 2.0 / 3), rel=1e-12)
+
+
+def test_grouping_arguments():
+    cloud = fx.ElementSet(np.zeros((1, 3)), 1e-3, 1.0)
+    system = fx.MagneticSystem(bodies=[cloud], applied_H=(0, 0, 1.0))
+    with pytest.raises(ValueError, match="voxel"):
+        system.solve("grouped")
+    with pytest.raises(ValueError, match="voxel"):
+        system.solve("grouped", voxel=-1.0)
+    with pytest.raises(ValueError, match="min_particles"):
+        system.solve("grouped", voxel=1e-3, min_particles=0)
+    with pytest.raises(ValueError, match="only used by method 'grouped'"):
+        system.solve("auto", voxel=1e-3)
+    block = fx.SoftBlock(center=(0, 0, 0.01), size=(1e-3,) * 3, chi=1.0, cells=(2, 2, 2))
+    with pytest.raises(ValueError, match="particle sets"):
+        fx.MagneticSystem(bodies=[block], applied_H=(0, 0, 1.0)).solve("grouped", voxel=1e-3)
