@@ -10,9 +10,17 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+
+def _all_positive(v: list[float]) -> list[float]:
+    if any(x <= 0 for x in v):
+        raise ValueError(f"all edge lengths must be > 0, got {v}")
+    return v
+
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Size3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_all_positive)]
 
 
 class _Strict(BaseModel):
@@ -24,18 +32,11 @@ class MagnetSpec(_Strict):
     ``coercivity`` [A/m] together with ``direction``."""
     name: str = "magnet"
     center: Vec3 = Field(description="centre [m]")
-    size: Vec3 = Field(description="edge lengths [m]")
+    size: Size3 = Field(description="edge lengths [m]")
     polarization: Vec3 | None = Field(None, description="J [T]")
     remanence: float | None = Field(None, description="B_r [T]")
     coercivity: float | None = Field(None, description="H_c [A/m], B_r = mu0 H_c")
     direction: Vec3 | None = Field(None, description="magnetization direction (normalized)")
-
-    @field_validator("size")
-    @classmethod
-    def _positive(cls, v):
-        if any(x <= 0 for x in v):
-            raise ValueError(f"all edge lengths must be > 0, got {v}")
-        return v
 
     @model_validator(mode="after")
     def _one_strength(self):
@@ -50,7 +51,7 @@ class MagnetSpec(_Strict):
 class ConductorSpec(_Strict):
     name: str = "conductor"
     center: Vec3 = Field(description="centre [m]")
-    size: Vec3 = Field(description="edge lengths [m]")
+    size: Size3 = Field(description="edge lengths [m]")
     current_density: Vec3 = Field(description="J [A/m^2]")
 
 
@@ -77,7 +78,7 @@ class CoilSpec(_Strict):
 class BlockSpec(_Strict):
     name: str = "block"
     center: Vec3 = Field(description="centre [m]")
-    size: Vec3 = Field(description="edge lengths [m]")
+    size: Size3 = Field(description="edge lengths [m]")
     chi: float = Field(gt=-1, description="susceptibility (mu_r - 1)")
     cells: list[int] = Field(min_length=3, max_length=3, description="cells along x, y, z")
 
@@ -86,13 +87,6 @@ class BlockSpec(_Strict):
     def _cells(cls, v):
         if any(c < 1 for c in v):
             raise ValueError(f"all cell counts must be >= 1, got {v}")
-        return v
-
-    @field_validator("size")
-    @classmethod
-    def _positive(cls, v):
-        if any(x <= 0 for x in v):
-            raise ValueError(f"all edge lengths must be > 0, got {v}")
         return v
 
 
