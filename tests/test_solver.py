@@ -82,6 +82,7 @@ def test_lu_and_gmres_agree():
     cloud = fx.ElementSet(np.array([[0.02, 0.0, 0.0], [0.0205, 0.0004, 0.0]]), 0.001, 50.0)  # overlapping pair
     system = fx.MagneticSystem(sources=[magnet], bodies=[iron, cloud])
     lu = system.solve("dense-lu")
+    assert system.solve("dense").report["method"] == "DenseLu"  # small: LU
     gm = system.solve("dense-gmres", tolerance=1e-12)
     ff = system.solve("fft", tolerance=1e-12)
     assert lu.report["method"] == "DenseLu" and gm.report["method"] == "DenseGmres" and ff.report["method"] == "Fft"

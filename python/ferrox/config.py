@@ -130,7 +130,7 @@ class PlaneSpec(_Strict):
 
 
 class SolverSpec(_Strict):
-    method: Literal["auto", "dense-lu", "dense-gmres", "fft"] = "auto"
+    method: Literal["auto", "dense", "dense-lu", "dense-gmres", "fft"] = "auto"
     tolerance: float = Field(1e-10, gt=0, lt=1)
     restart: int = Field(200, ge=1)
     max_iterations: int = Field(3000, ge=1)

@@ -271,7 +271,8 @@ class MagneticSystem:
               inner: str = "auto") -> "MagneticSolution":
         """Solves for the element magnetizations. ``method``: "auto" (dense LU up to 1500
         unknowns; above, "fft" when lattice bodies hold at least half the elements, else
-        "dense-gmres"), "dense-lu", "dense-gmres", "fft" (matrix-free GMRES: FFT convolution
+        "dense-gmres"), "dense" (LU up to 1500 unknowns, GMRES above), "dense-lu",
+        "dense-gmres", "fft" (matrix-free GMRES: FFT convolution
         inside each SoftBlock, dense blocks between bodies). GMRES stops at relative residual
         ``tolerance``.
 

@@ -20,6 +20,8 @@ use std::f64::consts::PI;
 pub enum Method {
     /// Dense LU up to `AUTO_LU_MAX_UNKNOWNS` unknowns, dense GMRES above.
     Auto,
+    /// Dense matrix: LU up to `AUTO_LU_MAX_UNKNOWNS` unknowns, GMRES above.
+    Dense,
     /// Dense matrix, LU with partial pivoting (faer).
     DenseLu,
     /// Dense matrix, restarted GMRES with a 3x3 block-Jacobi preconditioner.
@@ -321,6 +323,8 @@ impl MagneticSystem {
             Method::Auto if dim <= AUTO_LU_MAX_UNKNOWNS => Method::DenseLu,
             Method::Auto if 2 * self.lattice_elements() >= n => Method::Fft,
             Method::Auto => Method::DenseGmres,
+            Method::Dense if dim <= AUTO_LU_MAX_UNKNOWNS => Method::DenseLu,
+            Method::Dense => Method::DenseGmres,
             m => m,
         };
         if n == 0 {
@@ -520,6 +524,7 @@ pub fn strategy(method: Method) -> &'static dyn InteractionSolver {
     match method {
         Method::DenseLu => &DenseLuSolver,
         Method::DenseGmres => &DenseGmresSolver,
+        Method::Dense => &DenseGmresSolver,
         Method::Fft | Method::Auto => &FftGmresSolver,
     }
 }

@@ -146,10 +146,11 @@ fn boxes_out<'py>(
 fn parse_method(method: &str) -> PyResult<mag::Method> {
     Ok(match method {
         "auto" => mag::Method::Auto,
+        "dense" => mag::Method::Dense,
         "dense-lu" | "lu" => mag::Method::DenseLu,
         "dense-gmres" | "gmres" => mag::Method::DenseGmres,
         "fft" => mag::Method::Fft,
-        other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense-lu', 'dense-gmres', 'fft', 'grouped'"))),
+        other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense', 'dense-lu', 'dense-gmres', 'fft', 'grouped'"))),
     })
 }
 
