@@ -132,7 +132,7 @@ class PlaneSpec(_Strict):
 class SolverSpec(_Strict):
     method: Literal["auto", "dense", "dense-lu", "dense-gmres", "fft"] = "auto"
     tolerance: float = Field(1e-10, gt=0, lt=1)
-    restart: int = Field(200, ge=1)
+    restart: int = Field(40, ge=1, description="GMRES restart length (40 measured fastest on the soft-iron cases)")
     max_iterations: int = Field(3000, ge=1)
 
 

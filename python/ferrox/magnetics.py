@@ -266,7 +266,7 @@ class MagneticSystem:
         pseudo-random vector (a self-check; builds the dense matrix, so keep it small)."""
         return float(self._core.check_fast_operator())
 
-    def solve(self, method: str = "auto", *, tolerance: float = 1e-10, restart: int = 200,
+    def solve(self, method: str = "auto", *, tolerance: float = 1e-10, restart: int = 40,
               max_iterations: int = 3000, voxel: float | None = None, min_particles: int = 1,
               inner: str = "auto") -> "MagneticSolution":
         """Solves for the element magnetizations. ``method``: "auto" (dense LU up to 1500

@@ -78,6 +78,35 @@ fn pnorm(a: &[f64]) -> f64 {
     pdot(a, a).sqrt()
 }
 
+/// `c = V^T w`, then `w -= V c`, each in one parallel sweep over the rows.
+fn project_out(v: &[Vec<f64>], w: &mut [f64]) -> Vec<f64> {
+    const CHUNK: usize = 2048;
+    let k = v.len();
+    let n = w.len();
+    let partial: Vec<Vec<f64>> = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let (a, b) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
+            let ws = &w[a..b];
+            v.iter().map(|vi| vi[a..b].iter().zip(ws).map(|(p, q)| p * q).sum::<f64>()).collect()
+        })
+        .collect();
+    let mut coef = vec![0.0; k];
+    for p in &partial {
+        for i in 0..k {
+            coef[i] += p[i];
+        }
+    }
+    w.par_chunks_mut(CHUNK).enumerate().for_each(|(c, ws)| {
+        let (a, len) = (c * CHUNK, ws.len());
+        for (i, vi) in v.iter().enumerate() {
+            let ci = coef[i];
+            ws.iter_mut().zip(&vi[a..a + len]).for_each(|(wj, vj)| *wj -= ci * vj);
+        }
+    });
+    coef
+}
+
 /// Solves A x = b; `x` holds the initial guess on entry and the solution on return.
 pub fn gmres<A: LinearOperator, P: Preconditioner>(
     a: &A,
@@ -124,13 +153,22 @@ pub fn gmres<A: LinearOperator, P: Preconditioner>(
         for k in 0..m {
             precond.apply(&v[k], &mut z);
             a.apply(&z, &mut w);
-            // modified Gram-Schmidt
-            for (i, vi) in v.iter().enumerate() {
-                let hik = pdot(&w, vi);
-                h[i][k] = hik;
-                w.iter_mut().zip(vi).for_each(|(wj, vj)| *wj -= hik * vj);
+            // classical Gram-Schmidt in one sweep over memory for all basis vectors at once,
+            // repeated only when the norm drops by more than 1/sqrt(2) (the DGKS criterion,
+            // Daniel et al. 1976), which keeps it as stable as modified Gram-Schmidt
+            let before = pnorm(&w);
+            let c = project_out(&v, &mut w);
+            for (i, ci) in c.iter().enumerate() {
+                h[i][k] = *ci;
             }
-            let hk1 = pnorm(&w);
+            let mut hk1 = pnorm(&w);
+            if hk1 < std::f64::consts::FRAC_1_SQRT_2 * before {
+                let c = project_out(&v, &mut w);
+                for (i, ci) in c.iter().enumerate() {
+                    h[i][k] += ci;
+                }
+                hk1 = pnorm(&w);
+            }
             h[k + 1][k] = hk1;
             // apply previous Givens rotations
             for i in 0..k {

@@ -43,7 +43,7 @@ pub struct SolveOptions {
 
 impl Default for SolveOptions {
     fn default() -> Self {
-        SolveOptions { method: Method::Auto, gmres: GmresOptions { tolerance: 1e-10, restart: 200, max_iterations: 3000 } }
+        SolveOptions { method: Method::Auto, gmres: GmresOptions { tolerance: 1e-10, restart: 40, max_iterations: 3000 } }
     }
 }
 

@@ -256,7 +256,7 @@ impl System {
     }
 
     /// Solves; returns (report dict, Solved). `method`: "auto", "dense-lu", "dense-gmres", "fft".
-    #[pyo3(signature = (method="auto", tolerance=1e-10, restart=200, max_iterations=3000))]
+    #[pyo3(signature = (method="auto", tolerance=1e-10, restart=40, max_iterations=3000))]
     fn solve<'py>(&self, py: Python<'py>, method: &str, tolerance: f64, restart: usize, max_iterations: usize) -> PyResult<(Bound<'py, PyDict>, Solved)> {
         let method = parse_method(method)?;
         let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations } };
@@ -274,7 +274,7 @@ impl System {
     }
 
     /// Solves with grouping (voxels of edge `voxel` [m]); returns (report dict, Solved).
-    #[pyo3(signature = (voxel, min_particles=1, method="auto", tolerance=1e-10, restart=200, max_iterations=3000))]
+    #[pyo3(signature = (voxel, min_particles=1, method="auto", tolerance=1e-10, restart=40, max_iterations=3000))]
     #[allow(clippy::too_many_arguments)]
     fn solve_grouped<'py>(&self, py: Python<'py>, voxel: f64, min_particles: usize, method: &str, tolerance: f64, restart: usize, max_iterations: usize) -> PyResult<(Bound<'py, PyDict>, Solved)> {
         let method = parse_method(method)?;
