@@ -29,7 +29,11 @@ PLAN = [
     ("soft_iron_10_direct", ["mmr"]),
     ("soft_iron_10", ["mmr"]),
     ("soft_iron_20", ["mmr"]),
+    ("soft_iron_30", ["mmr"]),
+    ("soft_iron_40", ["mmr"]),
 ]
+# fewer repeats where one run takes a minute
+REPEATS_CAP = {"soft_iron_30": 3, "soft_iron_40": 3}
 
 
 def peer_python() -> str:
@@ -83,10 +87,11 @@ def main():
     for case, peers in PLAN:
         if wanted and case not in wanted:
             continue
-        ours = run(sys.executable, "ferrox", case, a.repeats)
+        reps = min(a.repeats, REPEATS_CAP.get(case, a.repeats))
+        ours = run(sys.executable, "ferrox", case, reps)
         rows.append(ours)
         for p in peers:
-            theirs = run(py_peer, p, case, a.repeats)
+            theirs = run(py_peer, p, case, reps)
             if "median_s" in theirs and "median_s" in ours:
                 theirs["ratio_peer_over_ferrox"] = theirs["median_s"] / ours["median_s"]
             rows.append(theirs)
@@ -95,7 +100,7 @@ def main():
             "python": platform.python_version(), "repeats": a.repeats, "magtense": mt, "peers": PEERS}
     (HERE / "results").mkdir(exist_ok=True)
     (HERE / "results" / "latest.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    lines = [f"Run {meta['date']} on {meta['machine']}, median of {a.repeats}; MagTense: {mt}", "",
+    lines = [f"Run {meta['date']} on {meta['machine']}, median of {a.repeats} (3 for 30^3 and 40^3); MagTense: {mt}", "",
              "| case | implementation | median [s] | peer / ferrox | peak RSS [MiB] | answer |", "|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:

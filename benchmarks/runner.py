@@ -100,7 +100,7 @@ def _soft_iron(impl, n, solver=None):
     raise SystemExit(f"no {impl} for this case")
 
 
-for _n in (10, 20):
+for _n in (10, 20, 30, 40):
     CASES[f"soft_iron_{_n}"] = (lambda n: lambda impl: _soft_iron(impl, n))(_n)
 CASES["soft_iron_10_direct"] = lambda impl: _soft_iron(impl, 10, "direct" if impl == "mmr" else "dense-lu")
 
