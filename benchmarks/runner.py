@@ -105,20 +105,53 @@ for _n in (10, 20, 30, 40):
 CASES["soft_iron_10_direct"] = lambda impl: _soft_iron(impl, 10, "direct" if impl == "mmr" else "dense-lu")
 
 
+def _grouped_iron(n):
+    """The soft-iron cube as n^3 particles (an ElementSet) solved with 2x2x2 grouping."""
+    import ferrox as fx
+
+    h = 0.01 / n
+    ax = (np.arange(n) + 0.5) * h - 0.005
+    X, Y, Z = np.meshgrid(ax, ax, ax + 0.015, indexing="ij")
+    centers = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+
+    def run():
+        magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01,) * 3, polarization=(0, 0, 1.0))
+        iron = fx.ElementSet(centers, h, 999.0)
+        sol = fx.MagneticSystem(sources=[magnet], bodies=[iron]).solve("grouped", voxel=2 * h, tolerance=1e-8)
+        return sol, iron
+
+    def answer(res):
+        sol, iron = res
+        return {"B_gap_T": sol.B(GAP).tolist(), "mean_Jz_T": float(sol.polarization(iron)[:, 2].mean()),
+                "Fz_N": float(sol.force(iron)[2]), "method": sol.report["method"], "iterations": sol.report["iterations"]}
+    return run, answer
+
+
+def scaling_case(impl: str, n: int, solver: str):
+    if solver == "grouped":
+        return _grouped_iron(n)
+    return _soft_iron(impl, n, None if solver == "auto" else solver)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--impl", required=True)
-    ap.add_argument("--case", required=True, choices=sorted(CASES))
+    ap.add_argument("--case", required=True, choices=sorted(CASES) + ["scaling"])
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--n", type=int, default=10, help="scaling: cells per edge")
+    ap.add_argument("--solver", default="auto", help="scaling: fft, dense-gmres, grouped, auto")
     a = ap.parse_args()
-    run, answer = CASES[a.case](a.impl)
+    if a.case == "scaling":
+        run, answer = scaling_case(a.impl, a.n, a.solver)
+    else:
+        run, answer = CASES[a.case](a.impl)
     times = []
     res = None
     for _ in range(a.repeats):
         t = time.perf_counter()
         res = run()
         times.append(time.perf_counter() - t)
-    out = {"impl": a.impl, "case": a.case, "times_s": times, "median_s": float(np.median(times)),
+    out = {"impl": a.impl, "case": a.case, "n": a.n, "solver": a.solver, "times_s": times, "median_s": float(np.median(times)),
            "peak_rss_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "answer": answer(res)}
     print(json.dumps(out))
 
