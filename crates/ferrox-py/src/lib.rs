@@ -143,6 +143,18 @@ fn boxes_out<'py>(
     (out3(py, centers), out3(py, sizes), out33(py, rots), out3(py, js))
 }
 
+/// A solve report as a dict; `prefix` marks the method (e.g. "Grouped+").
+fn report_dict<'py>(py: Python<'py>, report: &mag::SolveReport, prefix: &str) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("method", format!("{prefix}{:?}", report.method))?;
+    d.set_item("unknowns", report.unknowns)?;
+    d.set_item("iterations", report.iterations)?;
+    d.set_item("relative_residual", report.relative_residual)?;
+    d.set_item("assembly_seconds", report.assembly_seconds)?;
+    d.set_item("solve_seconds", report.solve_seconds)?;
+    Ok(d)
+}
+
 fn parse_method(method: &str) -> PyResult<mag::Method> {
     Ok(match method {
         "auto" => mag::Method::Auto,
@@ -263,14 +275,7 @@ impl System {
         opts.gmres.validate().map_err(to_py)?;
         let sys = Arc::new(self.system());
         let (m, report) = py.allow_threads(|| sys.solve(&opts).map(|s| (s.m, s.report))).map_err(to_py)?;
-        let d = PyDict::new(py);
-        d.set_item("method", format!("{:?}", report.method))?;
-        d.set_item("unknowns", report.unknowns)?;
-        d.set_item("iterations", report.iterations)?;
-        d.set_item("relative_residual", report.relative_residual)?;
-        d.set_item("assembly_seconds", report.assembly_seconds)?;
-        d.set_item("solve_seconds", report.solve_seconds)?;
-        Ok((d, Solved { sys, m }))
+        Ok((report_dict(py, &report, "")?, Solved { sys, m }))
     }
 
     /// Solves with grouping (voxels of edge `voxel` [m]); returns (report dict, Solved).
@@ -284,11 +289,7 @@ impl System {
         let sys = Arc::new(self.system());
         let t0 = std::time::Instant::now();
         let (m, report, grep) = py.allow_threads(|| sys.solve_grouped(&opts, &g)).map_err(to_py)?;
-        let d = PyDict::new(py);
-        d.set_item("method", format!("Grouped+{:?}", report.method))?;
-        d.set_item("unknowns", report.unknowns)?;
-        d.set_item("iterations", report.iterations)?;
-        d.set_item("relative_residual", report.relative_residual)?;
+        let d = report_dict(py, &report, "Grouped+")?;
         d.set_item("voxels", grep.voxels)?;
         d.set_item("dropped_voxels", grep.dropped_voxels)?;
         d.set_item("particles_in_dropped_voxels", grep.particles_in_dropped_voxels)?;
