@@ -489,11 +489,15 @@ impl InteractionSolver for DenseGmresSolver {
         let dim = b.len();
         check_dense_memory(dim, 1, "dense-gmres")?;
         let a = sys.assemble_dense();
-        let assembly_seconds = t0.elapsed().as_secs_f64();
-        let mut x = vec![0.0; dim];
-        let rep = gmres(&DenseOp { a: &a, dim }, &BlockJacobi::new(sys)?, b, &mut x, &opts.gmres)?;
-        Ok(Solved { x, iterations: rep.iterations, relative_residual: rep.relative_residual, assembly_seconds })
+        gmres_solve(&DenseOp { a: &a, dim }, sys, b, opts, t0.elapsed().as_secs_f64())
     }
+}
+
+/// Block-Jacobi preconditioned GMRES on an assembled operator, from a zero initial guess.
+fn gmres_solve<A: LinearOperator>(op: &A, sys: &MagneticSystem, b: &[f64], opts: &SolveOptions, assembly_seconds: f64) -> Result<Solved> {
+    let mut x = vec![0.0; b.len()];
+    let rep = gmres(op, &BlockJacobi::new(sys)?, b, &mut x, &opts.gmres)?;
+    Ok(Solved { x, iterations: rep.iterations, relative_residual: rep.relative_residual, assembly_seconds })
 }
 
 impl InteractionSolver for FftGmresSolver {
@@ -512,10 +516,7 @@ impl InteractionSolver for FftGmresSolver {
         let equiv_dim = ((dense_entries as f64).sqrt()) as usize;
         check_dense_memory(equiv_dim, 1, "fft")?;
         let op = BlockOperator::new(sys);
-        let assembly_seconds = t0.elapsed().as_secs_f64();
-        let mut x = vec![0.0; b.len()];
-        let rep = gmres(&op, &BlockJacobi::new(sys)?, b, &mut x, &opts.gmres)?;
-        Ok(Solved { x, iterations: rep.iterations, relative_residual: rep.relative_residual, assembly_seconds })
+        gmres_solve(&op, sys, b, opts, t0.elapsed().as_secs_f64())
     }
 }
 
