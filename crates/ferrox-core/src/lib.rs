@@ -2,9 +2,11 @@
 //!
 //! Nothing in here knows about physics; the physics crates build on it.
 
+pub mod cells;
 pub mod error;
 pub mod krylov;
 pub mod lsq;
+pub mod quat;
 pub mod vec3;
 
 pub use error::{FerroxError, Result};

@@ -1,0 +1,89 @@
+//! Unit quaternions for particle orientation, as `[w, x, y, z]` (scalar first).
+
+use crate::vec3::{cross, norm, scale, Vec3};
+
+pub type Quat = [f64; 4];
+
+pub const IDENTITY: Quat = [1.0, 0.0, 0.0, 0.0];
+
+/// Hamilton product `a b`.
+#[inline]
+pub fn mul(a: Quat, b: Quat) -> Quat {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+#[inline]
+pub fn conj(q: Quat) -> Quat {
+    [q[0], -q[1], -q[2], -q[3]]
+}
+
+#[inline]
+pub fn normalize(q: Quat) -> Quat {
+    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+}
+
+/// Rotation by the angle |phi| about phi / |phi| (a rotation vector, radians):
+/// `[cos t, sin t phi/|phi|]` with t = |phi| / 2 (thesis eq. 4.4 with phi = omega dt).
+#[inline]
+pub fn from_rotation_vector(phi: Vec3) -> Quat {
+    let a = norm(phi);
+    if a < 1e-300 {
+        return IDENTITY;
+    }
+    let t = 0.5 * a;
+    let s = t.sin() / a;
+    [t.cos(), phi[0] * s, phi[1] * s, phi[2] * s]
+}
+
+/// Rotates v by q: q v q* (thesis eq. 4.5), without forming the matrix.
+#[inline]
+pub fn rotate(q: Quat, v: Vec3) -> Vec3 {
+    let u = [q[1], q[2], q[3]];
+    let w = q[0];
+    // v' = v + 2 w (u x v) + 2 u x (u x v)
+    let uv = cross(u, v);
+    let uuv = cross(u, uv);
+    [
+        v[0] + 2.0 * (w * uv[0] + uuv[0]),
+        v[1] + 2.0 * (w * uv[1] + uuv[1]),
+        v[2] + 2.0 * (w * uv[2] + uuv[2]),
+    ]
+}
+
+/// Advances an orientation by a body rotation of angular velocity `omega` (space frame)
+/// over `dt`: q <- dq(omega dt) q, renormalized.
+#[inline]
+pub fn advance(q: Quat, omega: Vec3, dt: f64) -> Quat {
+    normalize(mul(from_rotation_vector(scale(omega, dt)), q))
+}
+
+/// Rotation angle of q, radians in [0, pi].
+pub fn angle(q: Quat) -> f64 {
+    let v = (q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    2.0 * v.atan2(q[0].abs())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vec3::dot;
+
+    #[test]
+    fn quarter_turn_about_z_maps_x_to_y() {
+        let q = from_rotation_vector([0.0, 0.0, std::f64::consts::FRAC_PI_2]);
+        let v = rotate(q, [1.0, 0.0, 0.0]);
+        assert!((v[0]).abs() < 1e-15 && (v[1] - 1.0).abs() < 1e-15 && v[2].abs() < 1e-15);
+        // composition: two quarter turns = half turn
+        let h = mul(q, q);
+        let w = rotate(h, [1.0, 0.0, 0.0]);
+        assert!((w[0] + 1.0).abs() < 1e-15);
+        assert!((angle(h) - std::f64::consts::PI).abs() < 1e-12);
+        assert!((dot(rotate(conj(q), v), [1.0, 0.0, 0.0]) - 1.0).abs() < 1e-15);
+    }
+}

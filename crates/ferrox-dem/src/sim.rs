@@ -1,0 +1,712 @@
+//! The DEM time loop: velocity Verlet for translation and rotation, contacts from a Verlet
+//! neighbour list (cell list + skin, rebuilt when a particle has moved half the skin), contact
+//! history per directed pair, walls, gravity and external loads.
+//!
+//! Determinism: every particle sums its own forces over its own (full) neighbour list in a
+//! fixed order, and each pair force is computed from expressions that are exactly antisymmetric
+//! under swapping the pair, so Newton's third law holds to the bit and the result does not
+//! depend on the number of threads.
+
+use crate::contact::ContactModel;
+use crate::particles::Particles;
+use crate::walls::Wall;
+use ferrox_core::cells::CellList;
+use ferrox_core::quat;
+use ferrox_core::vec3::{add, cross, dot, norm, scale, sub, Vec3};
+use ferrox_core::{FerroxError, Result};
+use rayon::prelude::*;
+
+/// Particles per parallel block (fixed, so that partial sums combine in a fixed order).
+const BLOCK: usize = 512;
+
+/// The fewest time steps a head-on contact should span before a warning is given.
+pub const MIN_STEPS_PER_CONTACT: f64 = 10.0;
+
+/// Loads added to the contact forces at every force evaluation (e.g. magnetic forces), given
+/// the current state. Implementations add into `force` / `torque`.
+pub trait ExternalLoads: Send {
+    fn apply(&mut self, particles: &Particles, time: f64, force: &mut [Vec3], torque: &mut [Vec3]) -> Result<()>;
+}
+
+#[derive(Clone)]
+struct Snapshot {
+    particles: Particles,
+    walls: Vec<Wall>,
+    time: f64,
+    step: u64,
+    nl_start: Vec<usize>,
+    nl_j: Vec<u32>,
+    nl_shear: Vec<Vec3>,
+    x_build: Vec<Vec3>,
+    wall_shear: Vec<Vec3>,
+    force: Vec<Vec3>,
+    torque: Vec<Vec3>,
+    forces_valid: bool,
+}
+
+pub struct Simulation {
+    pub particles: Particles,
+    /// Pair table, `pair_models[a * n_materials + b]`, symmetric.
+    pub pair_models: Vec<ContactModel>,
+    pub n_materials: usize,
+    pub walls: Vec<Wall>,
+    pub gravity: Vec3,
+    pub dt: f64,
+    pub time: f64,
+    pub step: u64,
+    /// Neighbour-list skin [m].
+    pub skin: f64,
+    /// Optional box the particles must stay in; leaving it stops the run.
+    pub bounds: Option<(Vec3, Vec3)>,
+    /// Constant external loads per particle [N], [N m].
+    pub ext_force: Vec<Vec3>,
+    pub ext_torque: Vec<Vec3>,
+    /// Total force and torque on each particle at the last evaluation.
+    pub force: Vec<Vec3>,
+    pub torque: Vec<Vec3>,
+    /// Force the particles exert on each wall at the last evaluation [N].
+    pub wall_force: Vec<Vec3>,
+    pub rebuilds: u64,
+    nl_start: Vec<usize>,
+    nl_j: Vec<u32>,
+    nl_shear: Vec<Vec3>,
+    x_build: Vec<Vec3>,
+    /// Tangential springs of particle-wall contacts, `[i * n_walls + w]`.
+    wall_shear: Vec<Vec3>,
+    forces_valid: bool,
+    v_pred: Vec<Vec3>,
+    w_pred: Vec<Vec3>,
+}
+
+/// Splits `v` into consecutive mutable pieces at the given increasing offsets.
+fn split_at_offsets<'a, T>(mut v: &'a mut [T], offsets: &[usize]) -> Vec<&'a mut [T]> {
+    let mut out = Vec::with_capacity(offsets.len().saturating_sub(1));
+    for w in offsets.windows(2) {
+        let (a, b) = v.split_at_mut(w[1] - w[0]);
+        out.push(a);
+        v = b;
+    }
+    out
+}
+
+impl Simulation {
+    pub fn new(
+        particles: Particles,
+        pair_models: Vec<ContactModel>,
+        n_materials: usize,
+        walls: Vec<Wall>,
+        gravity: Vec3,
+        dt: f64,
+        skin: f64,
+    ) -> Result<Simulation> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(FerroxError::invalid("dt", dt, "a finite number > 0 [s]"));
+        }
+        if !gravity.iter().all(|g| g.is_finite()) {
+            return Err(FerroxError::invalid("gravity", format!("{gravity:?}"), "finite numbers [m/s^2]"));
+        }
+        if n_materials == 0 || pair_models.len() != n_materials * n_materials {
+            return Err(FerroxError::invalid(
+                "contact",
+                format!("{} pair models for {} materials", pair_models.len(), n_materials),
+                "one model per material pair (n_materials^2)",
+            ));
+        }
+        for a in 0..n_materials {
+            for b in 0..a {
+                if pair_models[a * n_materials + b] != pair_models[b * n_materials + a] {
+                    return Err(FerroxError::invalid("contact", format!("pair ({a}, {b})"), "a symmetric pair table"));
+                }
+            }
+        }
+        if let Some(i) = particles.material.iter().position(|&m| m as usize >= n_materials) {
+            return Err(FerroxError::invalid(
+                format!("material[{i}]"),
+                particles.material[i],
+                format!("an index below the number of materials ({n_materials})"),
+            ));
+        }
+        let rmax = particles.radius.iter().cloned().fold(0.0, f64::max);
+        if !(skin.is_finite() && skin >= 0.0) {
+            return Err(FerroxError::invalid("skin", skin, "a finite number >= 0 [m]"));
+        }
+        let skin = if skin == 0.0 { 0.2 * rmax.max(1e-300) } else { skin };
+        let n = particles.len();
+        let nw = walls.len();
+        let mut s = Simulation {
+            pair_models,
+            n_materials,
+            gravity,
+            dt,
+            time: 0.0,
+            step: 0,
+            skin,
+            bounds: None,
+            ext_force: vec![[0.0; 3]; n],
+            ext_torque: vec![[0.0; 3]; n],
+            force: vec![[0.0; 3]; n],
+            torque: vec![[0.0; 3]; n],
+            wall_force: vec![[0.0; 3]; nw],
+            rebuilds: 0,
+            nl_start: vec![0; n + 1],
+            nl_j: Vec::new(),
+            nl_shear: Vec::new(),
+            x_build: Vec::new(),
+            wall_shear: vec![[0.0; 3]; n * nw],
+            forces_valid: false,
+            v_pred: Vec::new(),
+            w_pred: Vec::new(),
+            walls,
+            particles,
+        };
+        s.rebuild_neighbors();
+        Ok(s)
+    }
+
+    /// Head-on contact time of the lightest pair under each model in use, and the number of
+    /// steps it spans; a message per model whose contact spans fewer than
+    /// [`MIN_STEPS_PER_CONTACT`] steps.
+    pub fn timestep_warnings(&self) -> Vec<String> {
+        let p = &self.particles;
+        let mut out = Vec::new();
+        if p.is_empty() {
+            return out;
+        }
+        let mut lightest = vec![f64::INFINITY; self.n_materials];
+        for i in 0..p.len() {
+            let m = p.material[i] as usize;
+            lightest[m] = lightest[m].min(p.mass[i]);
+        }
+        for a in 0..self.n_materials {
+            for b in a..self.n_materials {
+                if !lightest[a].is_finite() || !lightest[b].is_finite() {
+                    continue;
+                }
+                let m_eff = lightest[a] * lightest[b] / (lightest[a] + lightest[b]);
+                let tc = self.pair_models[a * self.n_materials + b].contact_time(m_eff);
+                if self.dt * MIN_STEPS_PER_CONTACT > tc {
+                    out.push(format!(
+                        "dt = {:.3e} s: a contact between materials {a} and {b} lasts {:.3e} s, only {:.1} steps (fewer than {}); lower dt or raise the mass / lower k",
+                        self.dt, tc, tc / self.dt, MIN_STEPS_PER_CONTACT
+                    ));
+                }
+            }
+        }
+        let mmin = p.mass.iter().cloned().fold(f64::INFINITY, f64::min);
+        for (w, wall) in self.walls.iter().enumerate() {
+            let tc = wall.model.contact_time(mmin);
+            if self.dt * MIN_STEPS_PER_CONTACT > tc {
+                out.push(format!(
+                    "dt = {:.3e} s: a contact with walls[{w}] lasts {:.3e} s, only {:.1} steps (fewer than {})",
+                    self.dt, tc, tc / self.dt, MIN_STEPS_PER_CONTACT
+                ));
+            }
+        }
+        out
+    }
+
+    fn neighbor_radius(&self) -> f64 {
+        let rmax = self.particles.radius.iter().cloned().fold(0.0, f64::max);
+        2.0 * rmax + self.skin
+    }
+
+    /// Rebuilds the neighbour list (pairs closer than r_i + r_j + skin), carrying the
+    /// tangential springs of pairs that stay listed.
+    fn rebuild_neighbors(&mut self) {
+        let p = &self.particles;
+        let n = p.len();
+        if n == 0 {
+            self.nl_start = vec![0];
+            self.x_build.clear();
+            return;
+        }
+        let cells = CellList::build(&p.x, self.neighbor_radius());
+        let skin = self.skin;
+        let old_start = &self.nl_start;
+        let old_j = &self.nl_j;
+        let old_s = &self.nl_shear;
+        let have_old = old_start.len() == n + 1 && !old_j.is_empty();
+        let lists: Vec<(Vec<u32>, Vec<Vec3>)> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let xi = p.x[i];
+                let ri = p.radius[i];
+                let mut js: Vec<u32> = Vec::new();
+                cells.for_each_candidate(xi, |j| {
+                    if j != i {
+                        let d = sub(xi, p.x[j]);
+                        let cut = ri + p.radius[j] + skin;
+                        if dot(d, d) < cut * cut {
+                            js.push(j as u32);
+                        }
+                    }
+                });
+                js.sort_unstable();
+                let mut sh = vec![[0.0; 3]; js.len()];
+                if have_old {
+                    let (a, b) = (old_start[i], old_start[i + 1]);
+                    let mut k = a;
+                    for (e, &j) in js.iter().enumerate() {
+                        while k < b && old_j[k] < j {
+                            k += 1;
+                        }
+                        if k < b && old_j[k] == j {
+                            sh[e] = old_s[k];
+                        }
+                    }
+                }
+                (js, sh)
+            })
+            .collect();
+        let mut start = Vec::with_capacity(n + 1);
+        start.push(0);
+        let total: usize = lists.iter().map(|l| l.0.len()).sum();
+        let mut nj = Vec::with_capacity(total);
+        let mut ns = Vec::with_capacity(total);
+        for (js, sh) in lists {
+            nj.extend_from_slice(&js);
+            ns.extend_from_slice(&sh);
+            start.push(nj.len());
+        }
+        self.nl_start = start;
+        self.nl_j = nj;
+        self.nl_shear = ns;
+        self.x_build = p.x.clone();
+        self.rebuilds += 1;
+    }
+
+    fn needs_rebuild(&self) -> bool {
+        let half = 0.5 * self.skin;
+        let h2 = half * half;
+        self.particles
+            .x
+            .par_iter()
+            .zip(self.x_build.par_iter())
+            .any(|(a, b)| {
+                let d = sub(*a, *b);
+                dot(d, d) > h2
+            })
+    }
+
+    /// Contact, wall, gravity and external forces at the current state. With `half_step`,
+    /// the stored velocities are v(t - dt/2) + dt/2 a(t - dt) (velocity Verlet's half kick):
+    /// they move the tangential springs (midpoint rule), while the dashpots get the full-step
+    /// prediction v + dt/2 a(t - dt), so that damping does not lag by half a step.
+    fn compute_forces(&mut self, ext: &mut Option<&mut dyn ExternalLoads>, half_step: bool) -> Result<()> {
+        let n = self.particles.len();
+        {
+            let h = if half_step && self.forces_valid { 0.5 * self.dt } else { 0.0 };
+            let p = &self.particles;
+            let (f, t) = (&self.force, &self.torque);
+            self.v_pred.resize(n, [0.0; 3]);
+            self.w_pred.resize(n, [0.0; 3]);
+            self.v_pred.par_iter_mut().zip(self.w_pred.par_iter_mut()).enumerate().for_each(|(i, (vp, wp))| {
+                *vp = if p.fixed_translation[i] { [0.0; 3] } else { add(p.v[i], scale(f[i], h / p.mass[i])) };
+                *wp = if p.fixed_rotation[i] { [0.0; 3] } else { add(p.omega[i], scale(t[i], h / p.inertia[i])) };
+            });
+        }
+        let nw = self.walls.len();
+        let dt = self.dt;
+        let nm = self.n_materials;
+        let g = self.gravity;
+        let nblocks = n.div_ceil(BLOCK);
+        let poffs: Vec<usize> = (0..=nblocks).map(|b| (b * BLOCK).min(n)).collect();
+        let eoffs: Vec<usize> = poffs.iter().map(|&i| self.nl_start[i]).collect();
+        let woffs: Vec<usize> = poffs.iter().map(|&i| i * nw).collect();
+        let p = &self.particles;
+        let models = &self.pair_models;
+        let walls = &self.walls;
+        let nl_start = &self.nl_start;
+        let nl_j = &self.nl_j;
+        let ext_f = &self.ext_force;
+        let ext_t = &self.ext_torque;
+        let v_pred = &self.v_pred;
+        let w_pred = &self.w_pred;
+        let shear_blocks = split_at_offsets(&mut self.nl_shear, &eoffs);
+        let wall_blocks = split_at_offsets(&mut self.wall_shear, &woffs);
+        let f_blocks = split_at_offsets(&mut self.force, &poffs);
+        let t_blocks = split_at_offsets(&mut self.torque, &poffs);
+        let partial: Vec<(Vec<Vec3>, bool)> = shear_blocks
+            .into_par_iter()
+            .zip(wall_blocks)
+            .zip(f_blocks)
+            .zip(t_blocks)
+            .enumerate()
+            .map(|(b, (((shear, wsh), fo), to))| {
+                let mut wall_sum = vec![[0.0; 3]; nw];
+                let mut finite = true;
+                let i0 = poffs[b];
+                let e0 = eoffs[b];
+                for (li, i) in (i0..poffs[b + 1]).enumerate() {
+                    let xi = p.x[i];
+                    let vi = p.v[i];
+                    let ri = p.radius[i];
+                    let mi = p.mass[i];
+                    let wi = scale(p.omega[i], ri);
+                    let vpi = v_pred[i];
+                    let wpi = scale(w_pred[i], ri);
+                    let mati = p.material[i] as usize;
+                    let mut fi = add(scale(g, mi), ext_f[i]);
+                    let mut ti = ext_t[i];
+                    for e in nl_start[i]..nl_start[i + 1] {
+                        let j = nl_j[e] as usize;
+                        let s = &mut shear[e - e0];
+                        let dx = sub(xi, p.x[j]);
+                        let sum_r = ri + p.radius[j];
+                        let d2 = dot(dx, dx);
+                        if d2 >= sum_r * sum_r {
+                            *s = [0.0; 3];
+                            continue;
+                        }
+                        let mj = p.mass[j];
+                        let model = &models[mati * nm + p.material[j] as usize];
+                        let m_eff = mi * mj / (mi + mj);
+                        let rj = p.radius[j];
+                        let d = d2.sqrt();
+                        let n = if d > 0.0 { scale(dx, 1.0 / d) } else { [0.0, 0.0, 1.0] };
+                        let rel = Relative {
+                            v: sub(vi, p.v[j]),
+                            w: add(wi, scale(p.omega[j], rj)),
+                            v_pred: sub(vpi, v_pred[j]),
+                            w_pred: add(wpi, scale(w_pred[j], rj)),
+                        };
+                        let (f, t) = pair_force(model, n, sum_r - d, &rel, m_eff, ri, s, dt);
+                        fi = add(fi, f);
+                        ti = add(ti, t);
+                    }
+                    for (w, wall) in walls.iter().enumerate() {
+                        let s = &mut wsh[li * nw + w];
+                        let (gap, nrm, vw) = wall.gap(xi);
+                        if gap >= ri {
+                            *s = [0.0; 3];
+                            continue;
+                        }
+                        // the wall as a partner of infinite mass and zero radius
+                        let rel = Relative { v: sub(vi, vw), w: wi, v_pred: sub(vpi, vw), w_pred: wpi };
+                        let (f, t) = pair_force(&wall.model, nrm, ri - gap, &rel, mi, ri, s, dt);
+                        fi = add(fi, f);
+                        ti = add(ti, t);
+                        wall_sum[w] = sub(wall_sum[w], f);
+                    }
+                    finite &= fi.iter().chain(ti.iter()).all(|c| c.is_finite());
+                    fo[li] = fi;
+                    to[li] = ti;
+                }
+                (wall_sum, finite)
+            })
+            .collect();
+        let mut wf = vec![[0.0; 3]; nw];
+        let mut ok = true;
+        for (ws, fin) in &partial {
+            ok &= *fin;
+            for w in 0..nw {
+                wf[w] = add(wf[w], ws[w]);
+            }
+        }
+        self.wall_force = wf;
+        if !ok {
+            let i = self.force.iter().zip(&self.torque).position(|(f, t)| !f.iter().chain(t.iter()).all(|c| c.is_finite())).unwrap_or(0);
+            return Err(FerroxError::Numerical {
+                context: format!("DEM step {} (t = {:.6e} s)", self.step, self.time),
+                detail: format!("non-finite force on particle {i} at {:?}", self.particles.x[i]),
+            });
+        }
+        if let Some(e) = ext.as_mut() {
+            e.apply(&self.particles, self.time, &mut self.force, &mut self.torque)?;
+        }
+        self.forces_valid = true;
+        Ok(())
+    }
+
+    fn kick(&mut self, h: f64) {
+        let p = &mut self.particles;
+        let force = &self.force;
+        let torque = &self.torque;
+        p.v.par_iter_mut()
+            .zip(p.omega.par_iter_mut())
+            .enumerate()
+            .for_each(|(i, (v, w))| {
+                if p.fixed_translation[i] {
+                    *v = [0.0; 3];
+                } else {
+                    *v = add(*v, scale(force[i], h / p.mass[i]));
+                }
+                if p.fixed_rotation[i] {
+                    *w = [0.0; 3];
+                } else {
+                    *w = add(*w, scale(torque[i], h / p.inertia[i]));
+                }
+            });
+    }
+
+    fn drift(&mut self) {
+        let dt = self.dt;
+        let p = &mut self.particles;
+        let (v, omega) = (&p.v, &p.omega);
+        p.x.par_iter_mut().zip(v.par_iter()).for_each(|(x, v)| *x = add(*x, scale(*v, dt)));
+        p.q.par_iter_mut().zip(omega.par_iter()).for_each(|(q, w)| {
+            if w[0] != 0.0 || w[1] != 0.0 || w[2] != 0.0 {
+                *q = quat::advance(*q, *w, dt);
+            }
+        });
+        for w in &mut self.walls {
+            w.advance(dt);
+        }
+    }
+
+    /// A particle moving more than its radius in one step, or leaving `bounds`.
+    fn check_motion(&self) -> Result<()> {
+        let p = &self.particles;
+        let dt = self.dt;
+        let bad = (0..p.len()).into_par_iter().find_first(|&i| {
+            let step = norm(p.v[i]) * dt;
+            let out = match self.bounds {
+                Some((lo, hi)) => (0..3).any(|d| !(p.x[i][d] >= lo[d] && p.x[i][d] <= hi[d])),
+                None => false,
+            };
+            !(step <= p.radius[i]) || out
+        });
+        if let Some(i) = bad {
+            let step = norm(p.v[i]) * dt;
+            let why = if !(step <= p.radius[i]) {
+                format!("particle {i} moves {step:.3e} m in one step, more than its radius {:.3e} m (dt too large or the run is unstable)", p.radius[i])
+            } else {
+                format!("particle {i} left the bounds {:?} (at {:?})", self.bounds.unwrap(), p.x[i])
+            };
+            return Err(FerroxError::Numerical { context: format!("DEM step {} (t = {:.6e} s)", self.step, self.time), detail: why });
+        }
+        Ok(())
+    }
+
+    /// One velocity-Verlet step: half kick, drift, forces at the new positions (with the
+    /// half-step velocities in the dashpots and the tangential spring), half kick.
+    pub fn step_once(&mut self, ext: &mut Option<&mut dyn ExternalLoads>) -> Result<()> {
+        if !self.forces_valid {
+            self.compute_forces(ext, false)?;
+        }
+        let h = 0.5 * self.dt;
+        self.kick(h);
+        self.drift();
+        if self.needs_rebuild() {
+            self.rebuild_neighbors();
+        }
+        self.time += self.dt;
+        self.step += 1;
+        self.compute_forces(ext, true)?;
+        self.kick(h);
+        Ok(())
+    }
+
+    fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            particles: self.particles.clone(),
+            walls: self.walls.clone(),
+            time: self.time,
+            step: self.step,
+            nl_start: self.nl_start.clone(),
+            nl_j: self.nl_j.clone(),
+            nl_shear: self.nl_shear.clone(),
+            x_build: self.x_build.clone(),
+            wall_shear: self.wall_shear.clone(),
+            force: self.force.clone(),
+            torque: self.torque.clone(),
+            forces_valid: self.forces_valid,
+        }
+    }
+
+    fn restore(&mut self, s: Snapshot) {
+        self.particles = s.particles;
+        self.walls = s.walls;
+        self.time = s.time;
+        self.step = s.step;
+        self.nl_start = s.nl_start;
+        self.nl_j = s.nl_j;
+        self.nl_shear = s.nl_shear;
+        self.x_build = s.x_build;
+        self.wall_shear = s.wall_shear;
+        self.force = s.force;
+        self.torque = s.torque;
+        self.forces_valid = s.forces_valid;
+    }
+
+    /// Advances `steps` steps. On instability (non-finite force, a particle jumping more than
+    /// its radius in a step, or leaving `bounds`) the state is put back to the last good one
+    /// (checked every `check_every` steps) and the error names the step and particle.
+    pub fn run(&mut self, steps: u64, check_every: u64, mut ext: Option<&mut dyn ExternalLoads>) -> Result<()> {
+        let check_every = check_every.max(1);
+        let mut good = self.snapshot();
+        for k in 0..steps {
+            let r = self.step_once(&mut ext).and_then(|_| {
+                if (k + 1) % check_every == 0 || k + 1 == steps {
+                    self.check_motion()
+                } else {
+                    Ok(())
+                }
+            });
+            if let Err(e) = r {
+                let (gs, gt) = (good.step, good.time);
+                self.restore(good);
+                return Err(match e {
+                    FerroxError::Numerical { context, detail } => FerroxError::Numerical {
+                        context,
+                        detail: format!("{detail}; state put back to step {gs} (t = {gt:.6e} s)"),
+                    },
+                    other => other,
+                });
+            }
+            if (k + 1) % check_every == 0 {
+                good = self.snapshot();
+            }
+        }
+        Ok(())
+    }
+
+    /// Translational plus rotational kinetic energy [J].
+    pub fn kinetic_energy(&self) -> f64 {
+        let p = &self.particles;
+        (0..p.len())
+            .map(|i| 0.5 * p.mass[i] * dot(p.v[i], p.v[i]) + 0.5 * p.inertia[i] * dot(p.omega[i], p.omega[i]))
+            .sum()
+    }
+
+    /// Gravitational potential energy -sum m g . x [J] (zero at the origin).
+    pub fn gravity_energy(&self) -> f64 {
+        let p = &self.particles;
+        (0..p.len()).map(|i| -p.mass[i] * dot(self.gravity, p.x[i])).sum()
+    }
+
+    /// Energy stored in the normal and tangential contact springs [J].
+    pub fn elastic_energy(&self) -> f64 {
+        let p = &self.particles;
+        let nm = self.n_materials;
+        let nw = self.walls.len();
+        let mut e = 0.0;
+        for i in 0..p.len() {
+            for k in self.nl_start[i]..self.nl_start[i + 1] {
+                let j = self.nl_j[k] as usize;
+                let d = norm(sub(p.x[i], p.x[j]));
+                let delta = p.radius[i] + p.radius[j] - d;
+                if delta > 0.0 {
+                    let m = &self.pair_models[p.material[i] as usize * nm + p.material[j] as usize];
+                    let s = self.nl_shear[k];
+                    // each pair is listed from both sides
+                    e += 0.25 * (m.k_normal * delta * delta + m.k_tangential * dot(s, s));
+                }
+            }
+            for (w, wall) in self.walls.iter().enumerate() {
+                let (gap, _, _) = wall.gap(p.x[i]);
+                let delta = p.radius[i] - gap;
+                if delta > 0.0 {
+                    let s = self.wall_shear[i * nw + w];
+                    e += 0.5 * (wall.model.k_normal * delta * delta + wall.model.k_tangential * dot(s, s));
+                }
+            }
+        }
+        e
+    }
+
+    /// Number of touching particle pairs and particle-wall contacts.
+    pub fn contact_counts(&self) -> (usize, usize) {
+        let p = &self.particles;
+        let mut pairs = 0;
+        for i in 0..p.len() {
+            for k in self.nl_start[i]..self.nl_start[i + 1] {
+                let j = self.nl_j[k] as usize;
+                if j > i {
+                    let s = p.radius[i] + p.radius[j];
+                    let d = sub(p.x[i], p.x[j]);
+                    if dot(d, d) < s * s {
+                        pairs += 1;
+                    }
+                }
+            }
+        }
+        let mut walls = 0;
+        for i in 0..p.len() {
+            for wall in &self.walls {
+                if wall.gap(p.x[i]).0 < p.radius[i] {
+                    walls += 1;
+                }
+            }
+        }
+        (pairs, walls)
+    }
+
+    /// Replaces positions (e.g. after building a bed elsewhere); contact history is cleared.
+    pub fn reset_contacts(&mut self) {
+        self.nl_j.clear();
+        self.nl_shear.clear();
+        self.wall_shear.iter_mut().for_each(|s| *s = [0.0; 3]);
+        self.rebuild_neighbors();
+        self.forces_valid = false;
+    }
+
+    /// Marks the forces stale (after the state or the loads were changed from outside).
+    pub fn invalidate_forces(&mut self) {
+        self.forces_valid = false;
+    }
+}
+
+/// Force on particle i and torque about its centre from one contact.
+/// `n` the unit normal from j to i, `delta` > 0 the overlap, `rel` the relative motion,
+/// `s` the tangential spring (updated). Written so that swapping i and j negates every vector
+/// exactly.
+/// Relative motion of a contact pair: v_i - v_j and r_i w_i + r_j w_j, at the half step and
+/// predicted at the full step.
+struct Relative {
+    v: Vec3,
+    w: Vec3,
+    v_pred: Vec3,
+    w_pred: Vec3,
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pair_force(
+    model: &ContactModel,
+    n: Vec3,
+    delta: f64,
+    rel: &Relative,
+    m_eff: f64,
+    ri: f64,
+    s: &mut Vec3,
+    dt: f64,
+) -> (Vec3, Vec3) {
+    let c = model.damping(m_eff);
+    // normal: spring plus dashpot; the dashpot may pull near the end of a contact (the linear
+    // model whose restitution is exp(-pi zeta / sqrt(1 - zeta^2)))
+    let vn_p = dot(rel.v_pred, n);
+    let fn_s = model.k_normal * delta - c * vn_p;
+    // relative velocity of the contact points, tangential part: at the half step (moves the
+    // spring) and predicted at the full step (dashpot)
+    let vn = dot(rel.v, n);
+    let us = sub(sub(rel.v, scale(n, vn)), cross(rel.w, n));
+    let us_p = sub(sub(rel.v_pred, scale(n, vn_p)), cross(rel.w_pred, n));
+    // keep the spring in the current tangent plane, with its length
+    let sn = dot(*s, n);
+    if sn != 0.0 {
+        let len2 = dot(*s, *s);
+        let mut t = sub(*s, scale(n, sn));
+        let l2 = dot(t, t);
+        if l2 > 0.0 {
+            t = scale(t, (len2 / l2).sqrt());
+        }
+        *s = t;
+    }
+    *s = add(*s, scale(us, dt));
+    let ct = c * model.tangential_damping_ratio;
+    let mut ft = sub(scale(*s, -model.k_tangential), scale(us_p, ct));
+    let limit = model.friction * fn_s.max(0.0);
+    let ft2 = dot(ft, ft);
+    if ft2 > limit * limit {
+        if ft2 > 0.0 {
+            ft = scale(ft, limit / ft2.sqrt());
+        }
+        // the spring holds what the slipping contact transmits
+        *s = scale(add(ft, scale(us_p, ct)), -1.0 / model.k_tangential);
+    }
+    let f = add(scale(n, fn_s), ft);
+    // torque of the tangential force at the contact point x_i - r_i n
+    let t = scale(cross(n, ft), -ri);
+    (f, t)
+}
