@@ -1,11 +1,22 @@
 """ferrox: mesh-free simulation of magnetic fluids and magnetic powders.
 
-Magnetostatics by the method of moments (every particle is a magnetized volume element).
+Magnetostatics by the method of moments (every particle is a magnetized volume element);
+powders by the discrete element method.
 SI units; magnetic quantities are named: ``polarization`` J [T], ``magnetization`` M [A/m].
 """
 
 from importlib.metadata import PackageNotFoundError, version
 
+from .dem import (
+    BoxWall,
+    CylinderWall,
+    DEMSimulation,
+    LinearSpringDashpot,
+    PlaneWall,
+    Spheres,
+    TimestepWarning,
+    random_bed,
+)
 from .magnetics import (
     MU0,
     BoxConductor,
@@ -27,6 +38,8 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0"
 
 __all__ = [
+    "BoxWall", "CylinderWall", "DEMSimulation", "LinearSpringDashpot", "PlaneWall", "Spheres",
+    "TimestepWarning", "random_bed",
     "MU0", "BoxConductor", "CircularCoil", "CuboidMagnet", "ElementSet", "MagneticSolution",
     "MagneticSystem", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__", "d_m",
 ]

@@ -12,6 +12,8 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::sync::Arc;
 
+mod dem;
+
 create_exception!(_core, SolverError, PyException, "A solver failed (did not converge, or a numerical failure).");
 
 fn to_py(e: FerroxError) -> PyErr {
@@ -386,6 +388,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(d_m, m)?)?;
     m.add_class::<System>()?;
     m.add_class::<Solved>()?;
+    m.add_class::<dem::DemSim>()?;
+    m.add_function(wrap_pyfunction!(dem::random_insert, m)?)?;
     m.add("SolverError", m.py().get_type::<SolverError>())?;
     m.add("MU0", mag::MU0)?;
     Ok(())

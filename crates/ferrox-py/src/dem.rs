@@ -1,0 +1,247 @@
+//! Bindings of the DEM engine: one `DemSim` object owning a `ferrox_dem::Simulation`.
+
+use crate::{out3, out_cols, rows3, to_py, vec3};
+use ferrox_dem as dem;
+use numpy::{PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyArray1, PyArray2};
+use numpy::IntoPyArray;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+fn model_from(name: &str, row: &[f64]) -> PyResult<dem::ContactModel> {
+    if row.len() != 5 {
+        return Err(PyValueError::new_err(format!("invalid {name}: {} numbers, expected 5 (k, k_t, e, mu, damping ratio)", row.len())));
+    }
+    dem::ContactModel::new(row[0], row[1], row[2], row[3], row[4]).map_err(to_py)
+}
+
+fn check_len(name: &str, got: usize, n: usize) -> PyResult<()> {
+    if got != n {
+        return Err(PyValueError::new_err(format!("invalid {name}: {got} values, expected one per particle ({n})")));
+    }
+    Ok(())
+}
+
+#[pyclass(module = "ferrox._core")]
+pub struct DemSim {
+    sim: dem::Simulation,
+}
+
+#[pymethods]
+impl DemSim {
+    /// `pair_models`: (n_materials^2, 5) rows (k, k_t, e, mu, tangential damping ratio);
+    /// `walls`: list of (kind, params, model row) with kind "plane" (point, normal, velocity:
+    /// 9 numbers), "cylinder" (point, axis, radius: 7 numbers).
+    #[new]
+    #[pyo3(signature = (positions, radii, density, material, pair_models, n_materials, walls, gravity, dt, skin))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        positions: PyReadonlyArray2<f64>,
+        radii: PyReadonlyArray1<f64>,
+        density: PyReadonlyArray1<f64>,
+        material: PyReadonlyArray1<u16>,
+        pair_models: PyReadonlyArray2<f64>,
+        n_materials: usize,
+        walls: Vec<(String, Vec<f64>, Vec<f64>)>,
+        gravity: PyReadonlyArray1<f64>,
+        dt: f64,
+        skin: f64,
+    ) -> PyResult<Self> {
+        let x = rows3("positions", &positions)?;
+        let n = x.len();
+        let r = radii.as_array().to_vec();
+        let rho = density.as_array().to_vec();
+        check_len("radii", r.len(), n)?;
+        check_len("density", rho.len(), n)?;
+        let mat = material.as_array().to_vec();
+        check_len("material", mat.len(), n)?;
+        let mut p = dem::Particles::new(x, r, rho).map_err(to_py)?;
+        p.material = mat;
+        let pm = pair_models.as_array();
+        let models = pm
+            .rows()
+            .into_iter()
+            .enumerate()
+            .map(|(k, row)| model_from(&format!("contact[{k}]"), row.as_slice().unwrap_or(&row.to_vec())))
+            .collect::<PyResult<Vec<_>>>()?;
+        let mut ws = Vec::new();
+        for (k, (kind, prm, row)) in walls.iter().enumerate() {
+            let m = model_from(&format!("walls[{k}].contact"), row)?;
+            match (kind.as_str(), prm.len()) {
+                ("plane", 9) => ws.push(
+                    dem::Wall::plane([prm[0], prm[1], prm[2]], [prm[3], prm[4], prm[5]], [prm[6], prm[7], prm[8]], m).map_err(to_py)?,
+                ),
+                ("cylinder", 7) => ws.push(dem::Wall::cylinder([prm[0], prm[1], prm[2]], [prm[3], prm[4], prm[5]], prm[6], m).map_err(to_py)?),
+                _ => return Err(PyValueError::new_err(format!("invalid walls[{k}]: kind '{kind}' with {} numbers; expected plane (9) or cylinder (7)", prm.len()))),
+            }
+        }
+        let g = vec3("gravity", &gravity)?;
+        let sim = dem::Simulation::new(p, models, n_materials, ws, g, dt, skin).map_err(to_py)?;
+        Ok(DemSim { sim })
+    }
+
+    /// Advances `steps` steps with the GIL released.
+    #[pyo3(signature = (steps, check_every=100))]
+    fn run(&mut self, py: Python<'_>, steps: u64, check_every: u64) -> PyResult<()> {
+        let sim = &mut self.sim;
+        py.allow_threads(|| sim.run(steps, check_every, None)).map_err(to_py)
+    }
+
+    fn timestep_warnings(&self) -> Vec<String> {
+        self.sim.timestep_warnings()
+    }
+
+    #[getter]
+    fn n(&self) -> usize {
+        self.sim.particles.len()
+    }
+    #[getter]
+    fn time(&self) -> f64 {
+        self.sim.time
+    }
+    #[setter]
+    fn set_time(&mut self, t: f64) {
+        self.sim.time = t;
+    }
+    #[getter]
+    fn step(&self) -> u64 {
+        self.sim.step
+    }
+    #[getter]
+    fn dt(&self) -> f64 {
+        self.sim.dt
+    }
+    #[getter]
+    fn rebuilds(&self) -> u64 {
+        self.sim.rebuilds
+    }
+    fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sim.particles.x.clone())
+    }
+    fn velocities<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sim.particles.v.clone())
+    }
+    fn angular_velocities<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sim.particles.omega.clone())
+    }
+    fn orientations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out_cols(py, self.sim.particles.q.clone())
+    }
+    fn forces<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sim.force.clone())
+    }
+    fn torques<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sim.torque.clone())
+    }
+    fn wall_forces<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sim.wall_force.clone())
+    }
+    fn masses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.sim.particles.mass.clone().into_pyarray(py)
+    }
+    fn kinetic_energy(&self) -> f64 {
+        self.sim.kinetic_energy()
+    }
+    fn gravity_energy(&self) -> f64 {
+        self.sim.gravity_energy()
+    }
+    fn elastic_energy(&self) -> f64 {
+        self.sim.elastic_energy()
+    }
+    fn contact_counts(&self) -> (usize, usize) {
+        self.sim.contact_counts()
+    }
+    fn wall_points(&self) -> Vec<Vec<f64>> {
+        self.sim
+            .walls
+            .iter()
+            .map(|w| match &w.shape {
+                dem::WallShape::Plane { point, .. } => point.to_vec(),
+                dem::WallShape::Cylinder { point, .. } => point.to_vec(),
+            })
+            .collect()
+    }
+
+    fn set_positions(&mut self, x: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let v = rows3("positions", &x)?;
+        check_len("positions", v.len(), self.sim.particles.len())?;
+        if let Some(i) = v.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(PyValueError::new_err(format!("invalid positions[{i}]: {:?}, expected finite numbers", v[i])));
+        }
+        self.sim.particles.x = v;
+        self.sim.reset_contacts();
+        Ok(())
+    }
+    fn set_velocities(&mut self, x: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let v = rows3("velocities", &x)?;
+        check_len("velocities", v.len(), self.sim.particles.len())?;
+        self.sim.particles.v = v;
+        self.sim.invalidate_forces();
+        Ok(())
+    }
+    fn set_angular_velocities(&mut self, x: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let v = rows3("angular_velocities", &x)?;
+        check_len("angular_velocities", v.len(), self.sim.particles.len())?;
+        self.sim.particles.omega = v;
+        self.sim.invalidate_forces();
+        Ok(())
+    }
+    fn set_orientations(&mut self, q: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let a = q.as_array();
+        if a.ncols() != 4 || a.nrows() != self.sim.particles.len() {
+            return Err(PyValueError::new_err(format!("invalid orientations: shape {:?}, expected (n, 4)", a.shape())));
+        }
+        self.sim.particles.q = a.rows().into_iter().map(|r| ferrox_core::quat::normalize([r[0], r[1], r[2], r[3]])).collect();
+        Ok(())
+    }
+    /// Constant external force [N] and torque [N m] per particle, added at every step.
+    fn set_external(&mut self, force: PyReadonlyArray2<f64>, torque: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let f = rows3("external force", &force)?;
+        let t = rows3("external torque", &torque)?;
+        check_len("external force", f.len(), self.sim.particles.len())?;
+        check_len("external torque", t.len(), self.sim.particles.len())?;
+        self.sim.ext_force = f;
+        self.sim.ext_torque = t;
+        self.sim.invalidate_forces();
+        Ok(())
+    }
+    fn set_fixed(&mut self, translation: PyReadonlyArray1<bool>, rotation: PyReadonlyArray1<bool>) -> PyResult<()> {
+        let n = self.sim.particles.len();
+        check_len("fixed_translation", translation.len()?, n)?;
+        check_len("fixed_rotation", rotation.len()?, n)?;
+        self.sim.particles.fixed_translation = translation.as_array().to_vec();
+        self.sim.particles.fixed_rotation = rotation.as_array().to_vec();
+        self.sim.invalidate_forces();
+        Ok(())
+    }
+    fn set_wall_velocity(&mut self, index: usize, velocity: PyReadonlyArray1<f64>) -> PyResult<()> {
+        let v = vec3("velocity", &velocity)?;
+        let nw = self.sim.walls.len();
+        match self.sim.walls.get_mut(index) {
+            Some(dem::Wall { shape: dem::WallShape::Plane { velocity, .. }, .. }) => {
+                *velocity = v;
+                Ok(())
+            }
+            Some(_) => Err(PyValueError::new_err(format!("invalid wall {index}: only planes move"))),
+            None => Err(PyValueError::new_err(format!("invalid wall {index}: there are {nw} walls"))),
+        }
+    }
+    fn set_bounds(&mut self, lo: PyReadonlyArray1<f64>, hi: PyReadonlyArray1<f64>) -> PyResult<()> {
+        self.sim.bounds = Some((vec3("lo", &lo)?, vec3("hi", &hi)?));
+        Ok(())
+    }
+}
+
+/// Random non-overlapping spheres inside a box ("box": lo, hi) or a vertical cylinder
+/// ("cylinder": cx, cy, radius, z0, z1).
+#[pyfunction]
+pub fn random_insert<'py>(py: Python<'py>, kind: &str, params: Vec<f64>, radii: PyReadonlyArray1<f64>, gap: f64, seed: u64, max_attempts: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let region = match (kind, params.len()) {
+        ("box", 6) => dem::prep::Region::Box { lo: [params[0], params[1], params[2]], hi: [params[3], params[4], params[5]] },
+        ("cylinder", 5) => dem::prep::Region::Cylinder { center: [params[0], params[1]], radius: params[2], z0: params[3], z1: params[4] },
+        _ => return Err(PyValueError::new_err(format!("invalid region: '{kind}' with {} numbers; expected box (6) or cylinder (5)", params.len()))),
+    };
+    let r = radii.as_array().to_vec();
+    let x = py.allow_threads(|| dem::prep::random_insert(region, &r, gap, seed, max_attempts)).map_err(to_py)?;
+    Ok(out3(py, x))
+}

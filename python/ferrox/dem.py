@@ -1,0 +1,380 @@
+"""Discrete element method for spheres (thesis Sec. 2.3): linear spring-dashpot contacts with
+tangential history and a Coulomb limit, rotation, walls, gravity; bed preparation.
+
+SI units: positions [m], radii [m], density [kg/m^3], stiffness [N/m], time [s]. The time loop
+runs in Rust (``ferrox._core.DemSim``) with the GIL released.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _core
+from ._validate import points as _points
+from ._validate import scalar as _scalar
+from ._validate import vec3 as _vec3
+
+SolverError = _core.SolverError
+
+
+class TimestepWarning(UserWarning):
+    """dt is too large a fraction of the contact time for accurate contacts."""
+
+
+@dataclass(frozen=True)
+class LinearSpringDashpot:
+    """Linear Kelvin-Voigt contact (thesis eqs. 2.67-2.77).
+
+    ``k`` normal stiffness [N/m]; ``restitution`` e in (0, 1] of a head-on collision, from which
+    the dashpot is derived, c = 2 zeta sqrt(m* k), zeta = a / sqrt(1 + a^2), a = -ln(e)/pi
+    (digest erratum); ``friction`` Coulomb mu; ``k_tangential`` defaults to k and the
+    tangential dashpot to the normal one (``tangential_damping_ratio`` 1), as in the thesis.
+    """
+
+    k: float
+    restitution: float
+    friction: float
+    k_tangential: float | None = None
+    tangential_damping_ratio: float = 1.0
+
+    def __post_init__(self):
+        _scalar("k", self.k, lo=0.0, lo_open=True)
+        _scalar("restitution", self.restitution, lo=0.0, hi=1.0, lo_open=True)
+        _scalar("friction", self.friction, lo=0.0)
+        if self.k_tangential is not None:
+            _scalar("k_tangential", self.k_tangential, lo=0.0, lo_open=True)
+        _scalar("tangential_damping_ratio", self.tangential_damping_ratio, lo=0.0)
+
+    @property
+    def damping_ratio(self) -> float:
+        a = -math.log(self.restitution) / math.pi
+        return a / math.sqrt(1.0 + a * a)
+
+    def contact_time(self, effective_mass: float) -> float:
+        """Duration [s] of a head-on contact of a pair of effective mass m* [kg]."""
+        z = self.damping_ratio
+        return math.pi / (math.sqrt(self.k / effective_mass) * math.sqrt(1.0 - z * z))
+
+    def row(self) -> list[float]:
+        kt = self.k if self.k_tangential is None else self.k_tangential
+        return [float(self.k), float(kt), float(self.restitution), float(self.friction), float(self.tangential_damping_ratio)]
+
+
+def _per_particle(name, value, n, dtype=np.float64, positive=False):
+    a = np.asarray(value, dtype=dtype)
+    if a.ndim == 0:
+        a = np.full(n, a, dtype=dtype)
+    if a.shape != (n,):
+        raise ValueError(f"invalid {name}: shape {np.shape(value)}, expected a scalar or ({n},)")
+    if dtype == np.float64:
+        if not np.all(np.isfinite(a)):
+            i = int(np.argmax(~np.isfinite(a)))
+            raise ValueError(f"invalid {name}[{i}] = {a[i]}: must be finite")
+        if positive and not np.all(a > 0):
+            i = int(np.argmax(~(a > 0)))
+            raise ValueError(f"invalid {name}[{i}] = {a[i]}: must be > 0")
+    return np.ascontiguousarray(a)
+
+
+class Spheres:
+    """Solid spheres: ``positions`` (n, 3) [m], ``radii`` [m] and ``density`` [kg/m^3] (scalars
+    or one per sphere), optional ``velocities`` [m/s], ``angular_velocities`` [rad/s],
+    ``material`` indices into the simulation's contact table, and degrees of freedom held
+    fixed (``fixed_translation``: position held, rotation free, as for a compacted powder)."""
+
+    def __init__(self, positions, radii, density, velocities=None, angular_velocities=None,
+                 material=0, fixed_translation=False, fixed_rotation=False):
+        x, _ = _points("positions", positions)
+        n = len(x)
+        self.positions = x
+        self.radii = _per_particle("radii", radii, n, positive=True)
+        self.density = _per_particle("density", density, n, positive=True)
+        self.velocities = np.zeros((n, 3)) if velocities is None else _points("velocities", velocities)[0]
+        self.angular_velocities = (np.zeros((n, 3)) if angular_velocities is None
+                                   else _points("angular_velocities", angular_velocities)[0])
+        for name, a in (("velocities", self.velocities), ("angular_velocities", self.angular_velocities)):
+            if len(a) != n:
+                raise ValueError(f"invalid {name}: {len(a)} rows, expected one per sphere ({n})")
+        mat = np.asarray(material)
+        if not np.issubdtype(mat.dtype, np.integer) or np.any(mat < 0) or np.any(mat > 65535):
+            raise ValueError(f"invalid material = {material!r}: expected non-negative integer indices")
+        self.material = _per_particle("material", mat, n, dtype=np.uint16)
+        self.fixed_translation = _per_particle("fixed_translation", fixed_translation, n, dtype=bool)
+        self.fixed_rotation = _per_particle("fixed_rotation", fixed_rotation, n, dtype=bool)
+
+    def __len__(self):
+        return len(self.positions)
+
+    @property
+    def masses(self) -> np.ndarray:
+        return self.density * 4.0 / 3.0 * np.pi * self.radii**3
+
+
+@dataclass
+class PlaneWall:
+    """Plane through ``point`` with unit ``normal`` pointing to the particles' side; moves at
+    ``velocity`` [m/s] (a compression punch). ``contact`` defaults to the particles' model."""
+
+    point: tuple
+    normal: tuple
+    velocity: tuple = (0.0, 0.0, 0.0)
+    contact: LinearSpringDashpot | None = None
+
+    def _parts(self, default):
+        p = _vec3("PlaneWall.point", self.point)
+        nrm = _vec3("PlaneWall.normal", self.normal)
+        if np.linalg.norm(nrm) == 0:
+            raise ValueError(f"invalid PlaneWall.normal = {self.normal!r}: must be non-zero")
+        v = _vec3("PlaneWall.velocity", self.velocity)
+        return [("plane", [*p, *nrm, *v], (self.contact or default).row())]
+
+
+@dataclass
+class BoxWall:
+    """The inside of the box [lo, hi] (six planes)."""
+
+    lo: tuple
+    hi: tuple
+    contact: LinearSpringDashpot | None = None
+
+    def _parts(self, default):
+        lo = _vec3("BoxWall.lo", self.lo)
+        hi = _vec3("BoxWall.hi", self.hi)
+        if not np.all(hi > lo):
+            raise ValueError(f"invalid BoxWall.hi = {self.hi!r}: must exceed lo = {self.lo!r} on every axis")
+        row = (self.contact or default).row()
+        out = []
+        for d in range(3):
+            n = [0.0, 0.0, 0.0]
+            n[d] = 1.0
+            out.append(("plane", [*lo, *n, 0.0, 0.0, 0.0], row))
+            n[d] = -1.0
+            out.append(("plane", [*hi, *n, 0.0, 0.0, 0.0], row))
+        return out
+
+
+@dataclass
+class CylinderWall:
+    """The inside of the (infinitely long) cylinder of ``radius`` [m] about the line through
+    ``point`` along ``axis``; add PlaneWalls for its floor and lid."""
+
+    radius: float
+    point: tuple = (0.0, 0.0, 0.0)
+    axis: tuple = (0.0, 0.0, 1.0)
+    contact: LinearSpringDashpot | None = None
+
+    def _parts(self, default):
+        r = _scalar("CylinderWall.radius", self.radius, lo=0.0, lo_open=True)
+        p = _vec3("CylinderWall.point", self.point)
+        a = _vec3("CylinderWall.axis", self.axis)
+        if np.linalg.norm(a) == 0:
+            raise ValueError(f"invalid CylinderWall.axis = {self.axis!r}: must be non-zero")
+        return [("cylinder", [*p, *a, r], (self.contact or default).row())]
+
+
+def _pair_table(contact, n_materials):
+    if isinstance(contact, LinearSpringDashpot):
+        if n_materials > 1:
+            return np.array([contact.row()] * (n_materials * n_materials)), contact
+        return np.array([contact.row()]), contact
+    if isinstance(contact, dict):
+        table = np.zeros((n_materials * n_materials, 5))
+        for a in range(n_materials):
+            for b in range(n_materials):
+                m = contact.get((a, b)) or contact.get((b, a))
+                if not isinstance(m, LinearSpringDashpot):
+                    raise ValueError(f"invalid contact: no LinearSpringDashpot for the material pair ({a}, {b})")
+                table[a * n_materials + b] = m.row()
+        return table, contact.get((0, 0)) or next(iter(contact.values()))
+    raise ValueError(f"invalid contact = {contact!r}: expected a LinearSpringDashpot or a dict {{(a, b): model}}")
+
+
+class DEMSimulation:
+    """A DEM run: ``spheres``, a ``contact`` model (or ``{(a, b): model}`` per material pair),
+    ``walls``, ``gravity`` [m/s^2], time step ``dt`` [s]; ``skin`` [m] of the neighbour list
+    (default 0.2 of the largest radius); ``bounds`` (lo, hi) a box the particles must stay in.
+
+    Warns (TimestepWarning) when a head-on contact spans fewer than 10 steps."""
+
+    def __init__(self, spheres: Spheres, contact, walls=(), gravity=(0.0, 0.0, -9.81), dt=1e-6,
+                 skin=None, bounds=None):
+        if not isinstance(spheres, Spheres):
+            raise ValueError(f"invalid spheres = {spheres!r}: expected ferrox.Spheres")
+        self.spheres = spheres
+        n_mat = int(spheres.material.max()) + 1 if len(spheres) else 1
+        table, default = _pair_table(contact, n_mat)
+        self.contact = contact
+        parts = []
+        self.walls = list(walls)
+        self._wall_slices = []
+        for k, w in enumerate(self.walls):
+            if not hasattr(w, "_parts"):
+                raise ValueError(f"invalid walls[{k}] = {w!r}: expected PlaneWall, BoxWall or CylinderWall")
+            p = w._parts(default)
+            self._wall_slices.append(slice(len(parts), len(parts) + len(p)))
+            parts += p
+        g = _vec3("gravity", gravity)
+        dt = _scalar("dt", dt, lo=0.0, lo_open=True)
+        skin = 0.0 if skin is None else _scalar("skin", skin, lo=0.0, lo_open=True)
+        self._sim = _core.DemSim(spheres.positions, spheres.radii, spheres.density, spheres.material,
+                                 table, n_mat, parts, g, dt, skin)
+        self._sim.set_velocities(spheres.velocities)
+        self._sim.set_angular_velocities(spheres.angular_velocities)
+        self._sim.set_fixed(spheres.fixed_translation, spheres.fixed_rotation)
+        if bounds is not None:
+            lo, hi = bounds
+            self._sim.set_bounds(_vec3("bounds.lo", lo), _vec3("bounds.hi", hi))
+        self.timestep_warnings = self._sim.timestep_warnings()
+        for w in self.timestep_warnings:
+            warnings.warn(w, TimestepWarning, stacklevel=2)
+
+    # -- running
+    def run(self, steps: int, check_every: int = 100, progress=None, chunk: int = 1000):
+        """Advances ``steps`` steps. On instability (NaN, a particle jumping more than its radius
+        in one step, leaving ``bounds``) raises SolverError with the state put back to the last
+        good step. ``progress(step_done, steps)`` is called every ``chunk`` steps."""
+        steps = int(_scalar("steps", steps, lo=0))
+        done = 0
+        while done < steps:
+            k = min(chunk, steps - done) if progress else steps - done
+            self._sim.run(k, int(check_every))
+            done += k
+            if progress:
+                progress(done, steps)
+        return self
+
+    def settle(self, max_steps: int, kinetic_energy_per_particle: float, chunk: int = 1000) -> int:
+        """Runs until the mean kinetic energy per particle [J] falls below the threshold (checked
+        every ``chunk`` steps); returns the steps taken. Raises SolverError if it never does."""
+        n = max(len(self.spheres), 1)
+        done = 0
+        while done < max_steps:
+            k = min(chunk, max_steps - done)
+            self._sim.run(k, 100)
+            done += k
+            if self.kinetic_energy() / n < kinetic_energy_per_particle:
+                return done
+        raise SolverError(f"bed did not settle in {max_steps} steps: kinetic energy per particle "
+                          f"{self.kinetic_energy() / n:.3e} J >= {kinetic_energy_per_particle:.3e} J")
+
+    def compress(self, wall: int, speed: float, until_force: float, max_steps: int, chunk: int = 200) -> int:
+        """Moves plane wall ``wall`` along its normal at ``speed`` [m/s] until the particles push
+        on it with ``until_force`` [N] (along its normal), then stops it; returns steps taken."""
+        part = self._wall_slices[wall].start
+        w = self.walls[wall]
+        if not isinstance(w, PlaneWall):
+            raise ValueError(f"invalid wall = {wall}: only a PlaneWall compresses")
+        nrm = np.asarray(w.normal, float) / np.linalg.norm(w.normal)
+        self._sim.set_wall_velocity(part, nrm * float(speed))
+        done = 0
+        try:
+            while done < max_steps:
+                k = min(chunk, max_steps - done)
+                self._sim.run(k, 100)
+                done += k
+                if -float(self._sim.wall_forces()[part] @ nrm) >= until_force:
+                    return done
+        finally:
+            self._sim.set_wall_velocity(part, np.zeros(3))
+        raise SolverError(f"compression did not reach {until_force} N in {max_steps} steps "
+                          f"(wall force {-float(self._sim.wall_forces()[part] @ nrm):.3e} N)")
+
+    # -- state
+    @property
+    def positions(self) -> np.ndarray:
+        return self._sim.positions()
+
+    @positions.setter
+    def positions(self, x):
+        self._sim.set_positions(_points("positions", x)[0])
+
+    @property
+    def velocities(self) -> np.ndarray:
+        return self._sim.velocities()
+
+    @velocities.setter
+    def velocities(self, v):
+        self._sim.set_velocities(_points("velocities", v)[0])
+
+    @property
+    def angular_velocities(self) -> np.ndarray:
+        return self._sim.angular_velocities()
+
+    @angular_velocities.setter
+    def angular_velocities(self, w):
+        self._sim.set_angular_velocities(_points("angular_velocities", w)[0])
+
+    @property
+    def orientations(self) -> np.ndarray:
+        """Unit quaternions (n, 4), scalar first, body to space."""
+        return self._sim.orientations()
+
+    @property
+    def forces(self) -> np.ndarray:
+        return self._sim.forces()
+
+    @property
+    def torques(self) -> np.ndarray:
+        return self._sim.torques()
+
+    def wall_force(self, wall: int) -> np.ndarray:
+        """Force [N] the particles exert on ``walls[wall]`` (summed over a box's planes)."""
+        return self._sim.wall_forces()[self._wall_slices[wall]].sum(axis=0)
+
+    def set_external(self, force=None, torque=None):
+        """Constant external force [N] and torque [N m] per particle, added every step."""
+        n = len(self.spheres)
+        f = np.zeros((n, 3)) if force is None else _points("force", force)[0]
+        t = np.zeros((n, 3)) if torque is None else _points("torque", torque)[0]
+        self._sim.set_external(f, t)
+
+    @property
+    def time(self) -> float:
+        return self._sim.time
+
+    @property
+    def step(self) -> int:
+        return self._sim.step
+
+    @property
+    def dt(self) -> float:
+        return self._sim.dt
+
+    @property
+    def masses(self) -> np.ndarray:
+        return self._sim.masses()
+
+    def kinetic_energy(self) -> float:
+        """Translational plus rotational kinetic energy [J]."""
+        return self._sim.kinetic_energy()
+
+    def potential_energy(self) -> float:
+        """Gravitational (zero at the origin) plus contact-spring energy [J]."""
+        return self._sim.gravity_energy() + self._sim.elastic_energy()
+
+    def contact_counts(self) -> tuple[int, int]:
+        """(touching particle pairs, particle-wall contacts)."""
+        return self._sim.contact_counts()
+
+
+def random_bed(n: int, radius, region: str, bounds, seed: int = 0, gap: float = 0.0,
+               max_attempts: int = 10000) -> np.ndarray:
+    """Positions (n, 3) of ``n`` non-overlapping spheres of ``radius`` (scalar or per sphere)
+    placed at random inside ``region`` = "box" with ``bounds`` = (lo, hi), or "cylinder" with
+    ``bounds`` = (cx, cy, radius, z0, z1). Deterministic for a seed."""
+    n = int(_scalar("n", n, lo=1))
+    r = _per_particle("radius", radius, n, positive=True)
+    if region == "box":
+        lo, hi = bounds
+        params = [*_vec3("bounds.lo", lo), *_vec3("bounds.hi", hi)]
+    elif region == "cylinder":
+        params = [float(b) for b in bounds]
+        if len(params) != 5:
+            raise ValueError(f"invalid bounds = {bounds!r}: a cylinder takes (cx, cy, radius, z0, z1)")
+    else:
+        raise ValueError(f"invalid region = {region!r}: expected 'box' or 'cylinder'")
+    return _core.random_insert(region, params, r, float(gap), int(seed), int(max_attempts))
