@@ -37,8 +37,18 @@ pub fn from_rotation_vector(phi: Vec3) -> Quat {
         return IDENTITY;
     }
     let t = 0.5 * a;
-    let s = t.sin() / a;
-    [t.cos(), phi[0] * s, phi[1] * s, phi[2] * s]
+    let (c, s) = if t < 1e-2 {
+        // per-step rotations are tiny: Taylor series, exact to rounding for t < 0.01
+        // (the first dropped terms are t^8 / 8! < 3e-21), without sin / cos
+        let t2 = t * t;
+        (
+            1.0 - t2 / 2.0 * (1.0 - t2 / 12.0 * (1.0 - t2 / 30.0)),
+            0.5 * (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0))),
+        )
+    } else {
+        (t.cos(), t.sin() / a)
+    };
+    [c, phi[0] * s, phi[1] * s, phi[2] * s]
 }
 
 /// Rotates v by q: q v q* (thesis eq. 4.5), without forming the matrix.
@@ -73,6 +83,15 @@ pub fn angle(q: Quat) -> f64 {
 mod tests {
     use super::*;
     use crate::vec3::dot;
+
+    #[test]
+    fn small_angle_series_matches_sin_cos() {
+        for &a in &[1e-9, 1e-5, 3e-3, 1.99e-2, 2.01e-2] {
+            let q = from_rotation_vector([a, 0.0, 0.0]);
+            let t = 0.5 * a;
+            assert!((q[0] - t.cos()).abs() < 2e-16 && (q[1] - t.sin()).abs() < 2e-16 * t.sin().max(1e-300) + 1e-300);
+        }
+    }
 
     #[test]
     fn quarter_turn_about_z_maps_x_to_y() {

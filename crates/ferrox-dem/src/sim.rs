@@ -9,7 +9,7 @@
 
 use crate::contact::ContactModel;
 use crate::particles::Particles;
-use crate::walls::Wall;
+use crate::walls::{Wall, WallShape as WallShapeRef};
 use ferrox_core::cells::CellList;
 use ferrox_core::quat;
 use ferrox_core::vec3::{add, cross, dot, norm, scale, sub, Vec3};
@@ -73,6 +73,9 @@ pub struct Simulation {
     x_build: Vec<Vec3>,
     /// Tangential springs of particle-wall contacts, `[i * n_walls + w]`.
     wall_shear: Vec<Vec3>,
+    /// Per particle, bit w set when wall w may touch it before the next rebuild (walls
+    /// beyond the 64th and moving walls are always checked).
+    wall_near: Vec<u64>,
     forces_valid: bool,
     v_pred: Vec<Vec3>,
     w_pred: Vec<Vec3>,
@@ -153,6 +156,7 @@ impl Simulation {
             nl_shear: Vec::new(),
             x_build: Vec::new(),
             wall_shear: vec![[0.0; 3]; n * nw],
+            wall_near: vec![u64::MAX; n],
             forces_valid: false,
             v_pred: Vec::new(),
             w_pred: Vec::new(),
@@ -271,39 +275,42 @@ impl Simulation {
         self.nl_start = start;
         self.nl_j = nj;
         self.nl_shear = ns;
+        // walls within reach until the next rebuild: gap < r + skin / 2 (a particle moves less
+        // than skin / 2 before it); moving planes are always checked
+        let walls = &self.walls;
+        self.wall_near = p
+            .x
+            .par_iter()
+            .zip(p.radius.par_iter())
+            .map(|(x, r)| {
+                let mut m = 0u64;
+                for (w, wall) in walls.iter().enumerate() {
+                    let moving = matches!(wall.shape, WallShapeRef::Plane { velocity, .. } if velocity != [0.0; 3]);
+                    if w >= 64 || moving || wall.gap(*x).0 < r + skin {
+                        m |= 1u64 << w.min(63);
+                    }
+                }
+                if walls.len() > 64 {
+                    m |= 1u64 << 63;
+                }
+                m
+            })
+            .collect();
         self.x_build = p.x.clone();
         self.rebuilds += 1;
     }
 
-    fn needs_rebuild(&self) -> bool {
-        let half = 0.5 * self.skin;
-        let h2 = half * half;
-        self.particles
-            .x
-            .par_iter()
-            .zip(self.x_build.par_iter())
-            .any(|(a, b)| {
-                let d = sub(*a, *b);
-                dot(d, d) > h2
-            })
-    }
-
-    /// Contact, wall, gravity and external forces at the current state. With `half_step`,
-    /// the stored velocities are v(t - dt/2) + dt/2 a(t - dt) (velocity Verlet's half kick):
-    /// they move the tangential springs (midpoint rule), while the dashpots get the full-step
-    /// prediction v + dt/2 a(t - dt), so that damping does not lag by half a step.
-    fn compute_forces(&mut self, ext: &mut Option<&mut dyn ExternalLoads>, half_step: bool) -> Result<()> {
+    /// Contact, wall, gravity and external forces at the current state. The stored velocities
+    /// are those at the half step (velocity Verlet's half kick): they move the tangential
+    /// springs (midpoint rule), while the dashpots get `v_pred`, the full-step prediction
+    /// v + dt/2 a(t - dt) made by [`Self::kick_drift`], so that damping does not lag by half a
+    /// step. Without `predicted` (the first evaluation) the dashpots get the velocities.
+    fn compute_forces(&mut self, ext: &mut Option<&mut dyn ExternalLoads>, predicted: bool) -> Result<()> {
         let n = self.particles.len();
-        {
-            let h = if half_step && self.forces_valid { 0.5 * self.dt } else { 0.0 };
+        if !predicted {
             let p = &self.particles;
-            let (f, t) = (&self.force, &self.torque);
-            self.v_pred.resize(n, [0.0; 3]);
-            self.w_pred.resize(n, [0.0; 3]);
-            self.v_pred.par_iter_mut().zip(self.w_pred.par_iter_mut()).enumerate().for_each(|(i, (vp, wp))| {
-                *vp = if p.fixed_translation[i] { [0.0; 3] } else { add(p.v[i], scale(f[i], h / p.mass[i])) };
-                *wp = if p.fixed_rotation[i] { [0.0; 3] } else { add(p.omega[i], scale(t[i], h / p.inertia[i])) };
-            });
+            self.v_pred = (0..n).map(|i| if p.fixed_translation[i] { [0.0; 3] } else { p.v[i] }).collect();
+            self.w_pred = (0..n).map(|i| if p.fixed_rotation[i] { [0.0; 3] } else { p.omega[i] }).collect();
         }
         let nw = self.walls.len();
         let dt = self.dt;
@@ -318,6 +325,7 @@ impl Simulation {
         let walls = &self.walls;
         let nl_start = &self.nl_start;
         let nl_j = &self.nl_j;
+        let wall_near = &self.wall_near;
         let ext_f = &self.ext_force;
         let ext_t = &self.ext_torque;
         let v_pred = &self.v_pred;
@@ -374,8 +382,12 @@ impl Simulation {
                         fi = add(fi, f);
                         ti = add(ti, t);
                     }
+                    let near = wall_near[i];
                     for (w, wall) in walls.iter().enumerate() {
                         let s = &mut wsh[li * nw + w];
+                        if near & (1u64 << w.min(63)) == 0 {
+                            continue;
+                        }
                         let (gap, nrm, vw) = wall.gap(xi);
                         if gap >= ri {
                             *s = [0.0; 3];
@@ -418,40 +430,64 @@ impl Simulation {
         Ok(())
     }
 
+    /// Half kick, drift and the full-step velocity prediction for the dashpots, in one pass;
+    /// returns the largest squared displacement since the neighbour list was built.
+    fn kick_drift(&mut self) -> f64 {
+        let dt = self.dt;
+        let h = 0.5 * dt;
+        let n = self.particles.len();
+        self.v_pred.resize(n, [0.0; 3]);
+        self.w_pred.resize(n, [0.0; 3]);
+        let p = &mut self.particles;
+        let (force, torque, xb) = (&self.force, &self.torque, &self.x_build);
+        let (mass, inertia, ft, fr) = (&p.mass, &p.inertia, &p.fixed_translation, &p.fixed_rotation);
+        p.x.par_iter_mut()
+            .zip(p.v.par_iter_mut())
+            .zip(p.omega.par_iter_mut())
+            .zip(p.q.par_iter_mut())
+            .zip(self.v_pred.par_iter_mut())
+            .zip(self.w_pred.par_iter_mut())
+            .enumerate()
+            .with_min_len(1024)
+            .map(|(i, (((((x, v), w), q), vp), wp))| {
+                if ft[i] {
+                    *v = [0.0; 3];
+                    *vp = [0.0; 3];
+                } else {
+                    let a = scale(force[i], h / mass[i]);
+                    *v = add(*v, a);
+                    *x = add(*x, scale(*v, dt));
+                    *vp = add(*v, a);
+                }
+                if fr[i] {
+                    *w = [0.0; 3];
+                    *wp = [0.0; 3];
+                } else {
+                    let b = scale(torque[i], h / inertia[i]);
+                    *w = add(*w, b);
+                    if w[0] != 0.0 || w[1] != 0.0 || w[2] != 0.0 {
+                        *q = quat::advance(*q, *w, dt);
+                    }
+                    *wp = add(*w, b);
+                }
+                let d = sub(*x, xb[i]);
+                dot(d, d)
+            })
+            .reduce(|| 0.0, f64::max)
+    }
+
     fn kick(&mut self, h: f64) {
         let p = &mut self.particles;
-        let force = &self.force;
-        let torque = &self.torque;
+        let (force, torque) = (&self.force, &self.torque);
+        let (mass, inertia, ft, fr) = (&p.mass, &p.inertia, &p.fixed_translation, &p.fixed_rotation);
         p.v.par_iter_mut()
             .zip(p.omega.par_iter_mut())
             .enumerate()
+            .with_min_len(1024)
             .for_each(|(i, (v, w))| {
-                if p.fixed_translation[i] {
-                    *v = [0.0; 3];
-                } else {
-                    *v = add(*v, scale(force[i], h / p.mass[i]));
-                }
-                if p.fixed_rotation[i] {
-                    *w = [0.0; 3];
-                } else {
-                    *w = add(*w, scale(torque[i], h / p.inertia[i]));
-                }
+                *v = if ft[i] { [0.0; 3] } else { add(*v, scale(force[i], h / mass[i])) };
+                *w = if fr[i] { [0.0; 3] } else { add(*w, scale(torque[i], h / inertia[i])) };
             });
-    }
-
-    fn drift(&mut self) {
-        let dt = self.dt;
-        let p = &mut self.particles;
-        let (v, omega) = (&p.v, &p.omega);
-        p.x.par_iter_mut().zip(v.par_iter()).for_each(|(x, v)| *x = add(*x, scale(*v, dt)));
-        p.q.par_iter_mut().zip(omega.par_iter()).for_each(|(q, w)| {
-            if w[0] != 0.0 || w[1] != 0.0 || w[2] != 0.0 {
-                *q = quat::advance(*q, *w, dt);
-            }
-        });
-        for w in &mut self.walls {
-            w.advance(dt);
-        }
     }
 
     /// A particle moving more than its radius in one step, or leaving `bounds`.
@@ -485,9 +521,11 @@ impl Simulation {
             self.compute_forces(ext, false)?;
         }
         let h = 0.5 * self.dt;
-        self.kick(h);
-        self.drift();
-        if self.needs_rebuild() {
+        let moved2 = self.kick_drift();
+        for w in &mut self.walls {
+            w.advance(self.dt);
+        }
+        if moved2 > 0.25 * self.skin * self.skin {
             self.rebuild_neighbors();
         }
         self.time += self.dt;
@@ -532,7 +570,14 @@ impl Simulation {
     /// Advances `steps` steps. On instability (non-finite force, a particle jumping more than
     /// its radius in a step, or leaving `bounds`) the state is put back to the last good one
     /// (checked every `check_every` steps) and the error names the step and particle.
-    pub fn run(&mut self, steps: u64, check_every: u64, mut ext: Option<&mut dyn ExternalLoads>) -> Result<()> {
+    pub fn run(&mut self, steps: u64, check_every: u64, ext: Option<&mut dyn ExternalLoads>) -> Result<()> {
+        // run the loop itself on a pool thread: parallel loops started from there need no
+        // hand-off to another thread (with one thread they run inline)
+        let (r, ()) = rayon::join(|| self.run_steps(steps, check_every, ext), || ());
+        r
+    }
+
+    fn run_steps(&mut self, steps: u64, check_every: u64, mut ext: Option<&mut dyn ExternalLoads>) -> Result<()> {
         let check_every = check_every.max(1);
         let mut good = self.snapshot();
         for k in 0..steps {
@@ -638,6 +683,13 @@ impl Simulation {
         self.nl_shear.clear();
         self.wall_shear.iter_mut().for_each(|s| *s = [0.0; 3]);
         self.rebuild_neighbors();
+        self.forces_valid = false;
+    }
+
+    /// After a wall was moved or set moving from outside: check every wall until the next
+    /// neighbour-list rebuild.
+    pub fn walls_changed(&mut self) {
+        self.wall_near.iter_mut().for_each(|m| *m = u64::MAX);
         self.forces_valid = false;
     }
 

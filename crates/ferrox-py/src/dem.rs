@@ -220,6 +220,7 @@ impl DemSim {
         match self.sim.walls.get_mut(index) {
             Some(dem::Wall { shape: dem::WallShape::Plane { velocity, .. }, .. }) => {
                 *velocity = v;
+                self.sim.walls_changed();
                 Ok(())
             }
             Some(_) => Err(PyValueError::new_err(format!("invalid wall {index}: only planes move"))),

@@ -1,0 +1,188 @@
+"""DEM speed side by side: ferrox vs LIGGGHTS on the same settling problem.
+
+    python benchmarks/dem_settling.py [--sizes 10000 100000] [--repeats 3] [--steps 2000]
+
+0.5 mm spheres (density 7780), Hookean normal and tangential springs with history
+(k = k_t = 800 N/m), restitution 0.6 (dashpots from it, tangential = normal), friction 0.8,
+dt 4 us, gravity, in a box with a floor; the same close-packed bed settling under its own
+weight (see `bed`) for both codes. LIGGGHTS comes from Debian's package (`apt-get install
+liggghts`, done here if missing); it runs with `pair_style gran model hooke/stiffness
+tangential history` and the same dashpot per unit effective mass. Timings: ferrox's `run`
+(neighbour lists included) and LIGGGHTS's "Loop time", each in a fresh process, with 1 and
+2 threads (ferrox, rayon) or MPI processes (LIGGGHTS); medians of --repeats runs.
+Writes results/dem_settling.json and .md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+R, RHO, K, E, MU, DT = 0.25e-3, 7780.0, 800.0, 0.6, 0.8, 4e-6
+
+
+def bed(n):
+    """A close-packed (FCC) bed of about 20 layers, spheres 0.01 % apart, which settles under
+    its own weight at once: every sphere has its 12 neighbours within the skin and ~6-12
+    contacts, the contact-heavy state a settled bed spends its time in."""
+    a = 2 * R * 1.0001 * math.sqrt(2)  # cubic FCC cell for nearest-neighbour distance 2R(1+1e-4)
+    m = max(2, math.ceil((n / (4 * 10)) ** 0.5))  # cells per side so that ~10 cells (20 layers) deep
+    side = m * a + 2 * R
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    pts = []
+    k = 0
+    while len(pts) * 4 < n + 4 * m * m:
+        for i in range(m):
+            for j in range(m):
+                pts.append(basis + np.array([i, j, k]) * a)
+        k += 1
+    x = np.concatenate(pts)[:n] + np.array([R + 1e-9, R + 1e-9, R * 1.0001])
+    h = float(x[:, 2].max() + R)
+    return np.ascontiguousarray(x), side, h
+
+
+def ferrox_child(n, steps):
+    import ferrox as fx
+    x, side, h = bed(n)
+    c = fx.LinearSpringDashpot(k=K, restitution=E, friction=MU)
+    sim = fx.DEMSimulation(fx.Spheres(x, R, RHO), c, walls=[fx.BoxWall((0, 0, 0), (side, side, 4 * h))], dt=DT)
+    t = time.perf_counter()
+    sim.run(steps)
+    wall = time.perf_counter() - t
+    pairs, walls = sim.contact_counts()
+    print(json.dumps({"seconds": wall, "contacts": pairs, "ke": sim.kinetic_energy()}))
+
+
+def zeta():
+    a = -math.log(E) / math.pi
+    return a / math.sqrt(1 + a * a)
+
+
+def liggghts_input(n, steps, workdir):
+    x, side, h = bed(n)
+    data = workdir / "bed.data"
+    with open(data, "w") as f:
+        f.write(f"LIGGGHTS bed\n\n{n} atoms\n1 atom types\n\n")
+        f.write(f"0 {side:.17g} xlo xhi\n0 {side:.17g} ylo yhi\n0 {4 * h:.17g} zlo zhi\n\nAtoms\n\n")
+        for i, p in enumerate(x):
+            f.write(f"{i + 1} 1 {2 * R:.17g} {RHO:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}\n")
+    # gamma per unit effective mass: c / m* = 2 zeta sqrt(k / m*)
+    m = RHO * 4 / 3 * math.pi * R**3
+    gam = 2 * zeta() * math.sqrt(K / (m / 2))
+    gam_w = 2 * zeta() * math.sqrt(K / m)  # walls: m* = m; LIGGGHTS uses the same table, see note
+    inp = workdir / "in.settle"
+    inp.write_text(f"""atom_style granular
+atom_modify map array
+boundary f f f
+newton off
+communicate single vel yes
+units si
+read_data {data}
+neighbor {0.2 * R} bin
+neigh_modify delay 0
+fix m1 all property/global kn peratomtypepair 1 {K}
+fix m2 all property/global kt peratomtypepair 1 {K}
+fix m3 all property/global gamman peratomtypepair 1 {gam}
+fix m4 all property/global gammat peratomtypepair 1 {gam}
+fix m5 all property/global coefficientFriction peratomtypepair 1 {MU}
+fix m6 all property/global youngsModulus peratomtype 5.1e6
+fix m7 all property/global poissonsRatio peratomtype 0.3
+pair_style gran model hooke/stiffness tangential history
+pair_coeff * *
+timestep {DT}
+fix gravi all gravity 9.81 vector 0.0 0.0 -1.0
+fix w1 all wall/gran model hooke/stiffness tangential history primitive type 1 zplane 0.0
+fix w2 all wall/gran model hooke/stiffness tangential history primitive type 1 xplane 0.0
+fix w3 all wall/gran model hooke/stiffness tangential history primitive type 1 xplane {side:.17g}
+fix w4 all wall/gran model hooke/stiffness tangential history primitive type 1 yplane 0.0
+fix w5 all wall/gran model hooke/stiffness tangential history primitive type 1 yplane {side:.17g}
+fix integr all nve/sphere
+thermo 100000
+run {steps}
+""")
+    return inp, gam_w
+
+
+def liggghts_run(n, steps, procs):
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        inp, _ = liggghts_input(n, steps, d)
+        cmd = ["liggghts", "-in", str(inp), "-log", str(d / "log")]
+        if procs > 1:
+            cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(procs)] + cmd
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        out = subprocess.run(cmd, cwd=d, capture_output=True, text=True, env=env)
+        m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps", out.stdout)
+        if out.returncode != 0 or not m:
+            raise RuntimeError(f"LIGGGHTS failed ({out.returncode}):\n{out.stdout[-2000:]}\n{out.stderr[-2000:]}")
+        return float(m.group(1))
+
+
+def ensure_liggghts():
+    if shutil.which("liggghts"):
+        return True
+    try:
+        subprocess.run(["apt-get", "install", "-y", "liggghts"], check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError) as e:
+        print(f"LIGGGHTS could not be installed: {e}", file=sys.stderr)
+        return False
+    return shutil.which("liggghts") is not None
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
+    ap.add_argument("--steps", type=int, nargs="+", default=[2000, 500])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--child", nargs=2, type=int)
+    a = ap.parse_args()
+    if a.child:
+        return ferrox_child(*a.child)
+    have_lig = ensure_liggghts()
+    rows = []
+    for n, steps in zip(a.sizes, a.steps + a.steps[-1:] * len(a.sizes)):
+        for threads in (1, 2):
+            fx_t, lg_t = [], []
+            for _ in range(a.repeats):
+                env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
+                out = subprocess.run([sys.executable, __file__, "--child", str(n), str(steps)], env=env,
+                                     capture_output=True, text=True, check=True)
+                fx_t.append(json.loads(out.stdout.strip().splitlines()[-1])["seconds"])
+                if have_lig:
+                    lg_t.append(liggghts_run(n, steps, threads))
+            f = statistics.median(fx_t)
+            row = {"n": n, "steps": steps, "threads": threads, "ferrox_s": f, "ferrox_Mps": n * steps / f / 1e6}
+            if lg_t:
+                g = statistics.median(lg_t)
+                row.update({"liggghts_s": g, "liggghts_Mps": n * steps / g / 1e6, "ratio": g / f})
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(), "repeats": a.repeats}
+    (HERE / "results").mkdir(exist_ok=True)
+    (HERE / "results" / "dem_settling.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    lines = ["| particles | steps | threads/procs | ferrox [M particle-steps/s] | LIGGGHTS [M p-s/s] | ferrox / LIGGGHTS |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['n']} | {r['steps']} | {r['threads']} | {r['ferrox_Mps']:.2f} | "
+                     f"{r.get('liggghts_Mps', float('nan')):.2f} | {r.get('ratio', float('nan')):.2f}x |")
+    (HERE / "results" / "dem_settling.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
