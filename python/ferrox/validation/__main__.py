@@ -20,6 +20,7 @@ import numpy as np
 import ferrox as fx
 from ferrox.io import write_text
 from ferrox.plot import line_plot
+from ferrox.validation import dem
 from ferrox.validation import reference as ref
 
 
@@ -173,7 +174,8 @@ def main():
               "ferrox": fx.__version__}
     parts = [("aharoni", aharoni), ("magpylib_fields", magpylib_fields), ("conductors", conductors),
              ("lattice_sphere", lambda: lattice_sphere(out)), ("thesis_check", lambda: thesis_check(out)),
-             ("soft_iron", soft_iron)]
+             ("soft_iron", soft_iron), ("dem_restitution", dem.restitution_vs_resolution),
+             ("dem_energy", dem.energy_drift)]
     only = set(filter(None, a.only.split(",")))
     for name, fn in parts:
         if only and name not in only:
