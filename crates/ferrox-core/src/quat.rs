@@ -70,7 +70,15 @@ pub fn rotate(q: Quat, v: Vec3) -> Vec3 {
 /// over `dt`: q <- dq(omega dt) q, renormalized.
 #[inline]
 pub fn advance(q: Quat, omega: Vec3, dt: f64) -> Quat {
-    normalize(mul(from_rotation_vector(scale(omega, dt)), q))
+    let r = mul(from_rotation_vector(scale(omega, dt)), q);
+    // a product of unit quaternions stays unit to rounding; renormalize only when the norm
+    // has wandered (checked every step, costs four multiply-adds)
+    let n2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3];
+    if (n2 - 1.0).abs() > 1e-12 {
+        normalize(r)
+    } else {
+        r
+    }
 }
 
 /// Rotation angle of q, radians in [0, pi].

@@ -2,10 +2,10 @@
 //! neighbour list (cell list + skin, rebuilt when a particle has moved half the skin), contact
 //! history per directed pair, walls, gravity and external loads.
 //!
-//! Determinism: every particle sums its own forces over its own (full) neighbour list in a
-//! fixed order, and each pair force is computed from expressions that are exactly antisymmetric
-//! under swapping the pair, so Newton's third law holds to the bit and the result does not
-//! depend on the number of threads.
+//! Determinism: each pair (a half list, j > i) is computed once, in parallel, into its own slot;
+//! every particle then sums the slots of its pairs (those it owns with +, those where it is the
+//! partner with -) in a fixed order. Newton's third law holds to the bit and the result does
+//! not depend on the number of threads.
 
 use crate::contact::ContactModel;
 use crate::particles::Particles;
@@ -37,6 +37,8 @@ struct Snapshot {
     nl_start: Vec<usize>,
     nl_j: Vec<u32>,
     nl_shear: Vec<Vec3>,
+    in_start: Vec<usize>,
+    in_e: Vec<u32>,
     x_build: Vec<Vec3>,
     wall_shear: Vec<Vec3>,
     force: Vec<Vec3>,
@@ -67,9 +69,17 @@ pub struct Simulation {
     /// Force the particles exert on each wall at the last evaluation [N].
     pub wall_force: Vec<Vec3>,
     pub rebuilds: u64,
+    /// Half neighbour list: `nl_j[nl_start[i]..nl_start[i + 1]]` are the partners j > i.
     nl_start: Vec<usize>,
     nl_j: Vec<u32>,
     nl_shear: Vec<Vec3>,
+    /// Entries where particle j is the partner: `in_e[in_start[j]..in_start[j + 1]]`.
+    in_start: Vec<usize>,
+    in_e: Vec<u32>,
+    /// Per entry: force on the owner, and the torque per unit radius -n x F_t (the torque on
+    /// owner and partner is this times their radius).
+    e_force: Vec<Vec3>,
+    e_torque: Vec<Vec3>,
     x_build: Vec<Vec3>,
     /// Tangential springs of particle-wall contacts, `[i * n_walls + w]`.
     wall_shear: Vec<Vec3>,
@@ -154,6 +164,10 @@ impl Simulation {
             nl_start: vec![0; n + 1],
             nl_j: Vec::new(),
             nl_shear: Vec::new(),
+            in_start: vec![0; n + 1],
+            in_e: Vec::new(),
+            e_force: Vec::new(),
+            e_torque: Vec::new(),
             x_build: Vec::new(),
             wall_shear: vec![[0.0; 3]; n * nw],
             wall_near: vec![u64::MAX; n],
@@ -237,7 +251,7 @@ impl Simulation {
                 let ri = p.radius[i];
                 let mut js: Vec<u32> = Vec::new();
                 cells.for_each_candidate(xi, |j| {
-                    if j != i {
+                    if j > i {
                         let d = sub(xi, p.x[j]);
                         let cut = ri + p.radius[j] + skin;
                         if dot(d, d) < cut * cut {
@@ -272,6 +286,24 @@ impl Simulation {
             ns.extend_from_slice(&sh);
             start.push(nj.len());
         }
+        // incoming lists, each in increasing entry order
+        let mut in_start = vec![0usize; n + 1];
+        for &j in &nj {
+            in_start[j as usize + 1] += 1;
+        }
+        for k in 0..n {
+            in_start[k + 1] += in_start[k];
+        }
+        let mut fill = in_start.clone();
+        let mut in_e = vec![0u32; nj.len()];
+        for (e, &j) in nj.iter().enumerate() {
+            in_e[fill[j as usize]] = e as u32;
+            fill[j as usize] += 1;
+        }
+        self.e_force = vec![[0.0; 3]; nj.len()];
+        self.e_torque = vec![[0.0; 3]; nj.len()];
+        self.in_start = in_start;
+        self.in_e = in_e;
         self.nl_start = start;
         self.nl_j = nj;
         self.nl_shear = ns;
@@ -331,18 +363,21 @@ impl Simulation {
         let v_pred = &self.v_pred;
         let w_pred = &self.w_pred;
         let shear_blocks = split_at_offsets(&mut self.nl_shear, &eoffs);
+        let ef_blocks = split_at_offsets(&mut self.e_force, &eoffs);
+        let et_blocks = split_at_offsets(&mut self.e_torque, &eoffs);
         let wall_blocks = split_at_offsets(&mut self.wall_shear, &woffs);
         let f_blocks = split_at_offsets(&mut self.force, &poffs);
         let t_blocks = split_at_offsets(&mut self.torque, &poffs);
-        let partial: Vec<(Vec<Vec3>, bool)> = shear_blocks
+        let partial: Vec<Vec<Vec3>> = shear_blocks
             .into_par_iter()
+            .zip(ef_blocks)
+            .zip(et_blocks)
             .zip(wall_blocks)
             .zip(f_blocks)
             .zip(t_blocks)
             .enumerate()
-            .map(|(b, (((shear, wsh), fo), to))| {
+            .map(|(b, (((((shear, efo), eto), wsh), fo), to))| {
                 let mut wall_sum = vec![[0.0; 3]; nw];
-                let mut finite = true;
                 let i0 = poffs[b];
                 let e0 = eoffs[b];
                 for (li, i) in (i0..poffs[b + 1]).enumerate() {
@@ -359,17 +394,21 @@ impl Simulation {
                     for e in nl_start[i]..nl_start[i + 1] {
                         let j = nl_j[e] as usize;
                         let s = &mut shear[e - e0];
-                        let dx = sub(xi, p.x[j]);
-                        let sum_r = ri + p.radius[j];
+                        debug_assert!(j < p.x.len());
+                        // SAFETY: list entries are particle indices (< n), checked when built
+                        let (xj, rj) = unsafe { (*p.x.get_unchecked(j), *p.radius.get_unchecked(j)) };
+                        let dx = sub(xi, xj);
+                        let sum_r = ri + rj;
                         let d2 = dot(dx, dx);
                         if d2 >= sum_r * sum_r {
                             *s = [0.0; 3];
+                            efo[e - e0] = [0.0; 3];
+                            eto[e - e0] = [0.0; 3];
                             continue;
                         }
                         let mj = p.mass[j];
                         let model = &models[mati * nm + p.material[j] as usize];
                         let m_eff = mi * mj / (mi + mj);
-                        let rj = p.radius[j];
                         let d = d2.sqrt();
                         let n = if d > 0.0 { scale(dx, 1.0 / d) } else { [0.0, 0.0, 1.0] };
                         let rel = Relative {
@@ -378,9 +417,9 @@ impl Simulation {
                             v_pred: sub(vpi, v_pred[j]),
                             w_pred: add(wpi, scale(w_pred[j], rj)),
                         };
-                        let (f, t) = pair_force(model, n, sum_r - d, &rel, m_eff, ri, s, dt);
-                        fi = add(fi, f);
-                        ti = add(ti, t);
+                        let (f, t) = pair_force(model, n, sum_r - d, &rel, m_eff, s, dt);
+                        efo[e - e0] = f;
+                        eto[e - e0] = t;
                     }
                     let near = wall_near[i];
                     for (w, wall) in walls.iter().enumerate() {
@@ -395,27 +434,50 @@ impl Simulation {
                         }
                         // the wall as a partner of infinite mass and zero radius
                         let rel = Relative { v: sub(vi, vw), w: wi, v_pred: sub(vpi, vw), w_pred: wpi };
-                        let (f, t) = pair_force(&wall.model, nrm, ri - gap, &rel, mi, ri, s, dt);
+                        let (f, t) = pair_force(&wall.model, nrm, ri - gap, &rel, mi, s, dt);
                         fi = add(fi, f);
-                        ti = add(ti, t);
+                        ti = add(ti, scale(t, ri));
                         wall_sum[w] = sub(wall_sum[w], f);
                     }
-                    finite &= fi.iter().chain(ti.iter()).all(|c| c.is_finite());
                     fo[li] = fi;
                     to[li] = ti;
                 }
-                (wall_sum, finite)
+                wall_sum
             })
             .collect();
         let mut wf = vec![[0.0; 3]; nw];
-        let mut ok = true;
-        for (ws, fin) in &partial {
-            ok &= *fin;
+        for ws in &partial {
             for w in 0..nw {
                 wf[w] = add(wf[w], ws[w]);
             }
         }
         self.wall_force = wf;
+        // gather the pair slots, in a fixed order per particle
+        let (ef, et) = (&self.e_force, &self.e_torque);
+        let (in_start, in_e) = (&self.in_start, &self.in_e);
+        let radius = &self.particles.radius;
+        let ok = self
+            .force
+            .par_iter_mut()
+            .zip(self.torque.par_iter_mut())
+            .enumerate()
+            .with_min_len(256)
+            .map(|(i, (f, t))| {
+                let mut fs = *f;
+                let mut ts = [0.0; 3];
+                for e in nl_start[i]..nl_start[i + 1] {
+                    fs = add(fs, ef[e]);
+                    ts = add(ts, et[e]);
+                }
+                for &e in &in_e[in_start[i]..in_start[i + 1]] {
+                    fs = sub(fs, ef[e as usize]);
+                    ts = add(ts, et[e as usize]);
+                }
+                *f = fs;
+                *t = add(*t, scale(ts, radius[i]));
+                f.iter().chain(t.iter()).all(|c| c.is_finite())
+            })
+            .reduce(|| true, |a, b| a && b);
         if !ok {
             let i = self.force.iter().zip(&self.torque).position(|(f, t)| !f.iter().chain(t.iter()).all(|c| c.is_finite())).unwrap_or(0);
             return Err(FerroxError::Numerical {
@@ -544,6 +606,8 @@ impl Simulation {
             nl_start: self.nl_start.clone(),
             nl_j: self.nl_j.clone(),
             nl_shear: self.nl_shear.clone(),
+            in_start: self.in_start.clone(),
+            in_e: self.in_e.clone(),
             x_build: self.x_build.clone(),
             wall_shear: self.wall_shear.clone(),
             force: self.force.clone(),
@@ -560,6 +624,10 @@ impl Simulation {
         self.nl_start = s.nl_start;
         self.nl_j = s.nl_j;
         self.nl_shear = s.nl_shear;
+        self.in_start = s.in_start;
+        self.in_e = s.in_e;
+        self.e_force = vec![[0.0; 3]; self.nl_j.len()];
+        self.e_torque = vec![[0.0; 3]; self.nl_j.len()];
         self.x_build = s.x_build;
         self.wall_shear = s.wall_shear;
         self.force = s.force;
@@ -634,8 +702,7 @@ impl Simulation {
                 if delta > 0.0 {
                     let m = &self.pair_models[p.material[i] as usize * nm + p.material[j] as usize];
                     let s = self.nl_shear[k];
-                    // each pair is listed from both sides
-                    e += 0.25 * (m.k_normal * delta * delta + m.k_tangential * dot(s, s));
+                    e += 0.5 * (m.k_normal * delta * delta + m.k_tangential * dot(s, s));
                 }
             }
             for (w, wall) in self.walls.iter().enumerate() {
@@ -657,12 +724,10 @@ impl Simulation {
         for i in 0..p.len() {
             for k in self.nl_start[i]..self.nl_start[i + 1] {
                 let j = self.nl_j[k] as usize;
-                if j > i {
-                    let s = p.radius[i] + p.radius[j];
-                    let d = sub(p.x[i], p.x[j]);
-                    if dot(d, d) < s * s {
-                        pairs += 1;
-                    }
+                let s = p.radius[i] + p.radius[j];
+                let d = sub(p.x[i], p.x[j]);
+                if dot(d, d) < s * s {
+                    pairs += 1;
                 }
             }
         }
@@ -699,10 +764,9 @@ impl Simulation {
     }
 }
 
-/// Force on particle i and torque about its centre from one contact.
+/// Force on particle i and torque about its centre (per unit radius) from one contact.
 /// `n` the unit normal from j to i, `delta` > 0 the overlap, `rel` the relative motion,
-/// `s` the tangential spring (updated). Written so that swapping i and j negates every vector
-/// exactly.
+/// `s` the tangential spring (updated).
 /// Relative motion of a contact pair: v_i - v_j and r_i w_i + r_j w_j, at the half step and
 /// predicted at the full step.
 struct Relative {
@@ -720,7 +784,6 @@ fn pair_force(
     delta: f64,
     rel: &Relative,
     m_eff: f64,
-    ri: f64,
     s: &mut Vec3,
     dt: f64,
 ) -> (Vec3, Vec3) {
@@ -758,7 +821,8 @@ fn pair_force(
         *s = scale(add(ft, scale(us_p, ct)), -1.0 / model.k_tangential);
     }
     let f = add(scale(n, fn_s), ft);
-    // torque of the tangential force at the contact point x_i - r_i n
-    let t = scale(cross(n, ft), -ri);
+    // torque of the tangential force at the contact point x_i - r_i n, per unit r_i; the
+    // partner's is the same per unit r_j
+    let t = scale(cross(n, ft), -1.0);
     (f, t)
 }
