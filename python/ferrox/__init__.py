@@ -13,6 +13,7 @@ from .dem import (
     DEMSimulation,
     LinearSpringDashpot,
     PlaneWall,
+    PowderMagnetics,
     Spheres,
     TimestepWarning,
     random_bed,
@@ -38,7 +39,7 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0"
 
 __all__ = [
-    "BoxWall", "CylinderWall", "DEMSimulation", "LinearSpringDashpot", "PlaneWall", "Spheres",
+    "BoxWall", "CylinderWall", "DEMSimulation", "LinearSpringDashpot", "PlaneWall", "PowderMagnetics", "Spheres",
     "TimestepWarning", "random_bed",
     "MU0", "BoxConductor", "CircularCoil", "CuboidMagnet", "ElementSet", "MagneticSolution",
     "MagneticSystem", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__", "d_m",

@@ -176,6 +176,63 @@ class CylinderWall:
         return [("cylinder", [*p, *a, r], (self.contact or default).row())]
 
 
+class PowderMagnetics:
+    """Makes the spheres magnetic: each is one uniformly magnetized sphere element of the
+    method of moments (thesis Ch. 4).
+
+    ``sources``: magnets, conductors, coils (ferrox.magnetics objects); ``applied_H`` a
+    uniform field [A/m] (``applied_B`` [T] = mu0 H, give one of them). Per particle (scalar or
+    array): ``chi`` for soft particles (e.g. 999 for SUS440C), or ``polarization`` J [T] in
+    the particle's body frame for permanently magnetized ones (M = J / mu0, turning with the
+    particle; chi = 0). ``gradient``: "analytic" or "six-point" (the thesis's 6 auxiliary
+    points at +- ``gradient_delta`` radii with a linear fit). Soft magnetizations are
+    re-solved when a particle has moved ``resolve_displacement`` radii since the last solve
+    (0: every step); the forces are re-evaluated every step."""
+
+    def __init__(self, sources=(), applied_H=None, applied_B=None, chi=None, polarization=None,
+                 gradient="analytic", gradient_delta=0.1, resolve_displacement=0.02, tolerance=1e-8):
+        from .magnetics import MU0, BoxConductor, CircularCoil, CuboidMagnet, RectangularCoil, SphereMagnet
+        self.sources = list(sources)
+        for i, src in enumerate(self.sources):
+            if not isinstance(src, (CuboidMagnet, SphereMagnet, BoxConductor, RectangularCoil, CircularCoil)):
+                raise ValueError(f"invalid magnetics.sources[{i}] = {type(src).__name__}: expected a magnet, conductor or coil")
+        if applied_H is not None and applied_B is not None:
+            raise ValueError("give applied_H [A/m] or applied_B [T], not both")
+        self.applied_H = (np.zeros(3) if applied_H is None and applied_B is None else
+                          _vec3("applied_H", applied_H) if applied_H is not None else _vec3("applied_B", applied_B) / MU0)
+        if chi is None and polarization is None:
+            raise ValueError("PowderMagnetics needs chi (soft particles) or polarization (permanent particles)")
+        self.chi = chi
+        self.polarization = polarization
+        if gradient not in ("analytic", "six-point"):
+            raise ValueError(f"invalid gradient = {gradient!r}: expected 'analytic' or 'six-point'")
+        self.gradient = gradient
+        self.gradient_delta = _scalar("gradient_delta", gradient_delta, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        self.resolve_displacement = _scalar("resolve_displacement", resolve_displacement, lo=0.0)
+        self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+
+    def _attach(self, sim, n):
+        from .magnetics import MU0
+        core = _core.System()
+        for src in self.sources:
+            src._add(core)
+        if np.any(self.applied_H != 0):
+            core.add_uniform_field(self.applied_H)
+        chi = np.zeros(n) if self.chi is None else _per_particle("chi", self.chi, n)
+        if np.any(chi < 0):
+            raise ValueError(f"invalid chi: {chi.min()} < 0; soft particles have chi > 0 (0: not soft)")
+        if self.polarization is None:
+            m = np.zeros((n, 3))
+        else:
+            J = np.asarray(self.polarization, float)
+            J = np.broadcast_to(J, (n, 3)) if J.shape == (3,) else J
+            if J.shape != (n, 3) or not np.all(np.isfinite(J)):
+                raise ValueError(f"invalid polarization: shape {np.shape(self.polarization)}, expected (3,) or ({n}, 3) finite [T]")
+            m = np.ascontiguousarray(J / MU0)
+        sim.set_magnetics(core, np.ascontiguousarray(chi), m, self.gradient, self.gradient_delta,
+                          self.resolve_displacement, self.tolerance)
+
+
 def _pair_table(contact, n_materials):
     if isinstance(contact, LinearSpringDashpot):
         if n_materials > 1:
@@ -201,7 +258,7 @@ class DEMSimulation:
     Warns (TimestepWarning) when a head-on contact spans fewer than 10 steps."""
 
     def __init__(self, spheres: Spheres, contact, walls=(), gravity=(0.0, 0.0, -9.81), dt=1e-6,
-                 skin=None, bounds=None):
+                 skin=None, bounds=None, magnetics: PowderMagnetics | None = None):
         if not isinstance(spheres, Spheres):
             raise ValueError(f"invalid spheres = {spheres!r}: expected ferrox.Spheres")
         self.spheres = spheres
@@ -228,6 +285,11 @@ class DEMSimulation:
         if bounds is not None:
             lo, hi = bounds
             self._sim.set_bounds(_vec3("bounds.lo", lo), _vec3("bounds.hi", hi))
+        self.magnetics = magnetics
+        if magnetics is not None:
+            if not isinstance(magnetics, PowderMagnetics):
+                raise ValueError(f"invalid magnetics = {magnetics!r}: expected ferrox.PowderMagnetics")
+            magnetics._attach(self._sim, len(spheres))
         self.timestep_warnings = self._sim.timestep_warnings()
         for w in self.timestep_warnings:
             warnings.warn(w, TimestepWarning, stacklevel=2)
@@ -320,6 +382,29 @@ class DEMSimulation:
     @property
     def torques(self) -> np.ndarray:
         return self._sim.torques()
+
+    @property
+    def magnetization(self) -> np.ndarray:
+        """M [A/m] of each particle at the last force evaluation (space frame)."""
+        return self._sim.magnetization()
+
+    @property
+    def polarization(self) -> np.ndarray:
+        """J = mu0 M [T] of each particle at the last force evaluation."""
+        from .magnetics import MU0
+        return MU0 * self._sim.magnetization()
+
+    @property
+    def magnetic_field(self) -> np.ndarray:
+        """H [A/m] at each particle centre (sources and all particles) at the last evaluation."""
+        return self._sim.magnetic_field()
+
+    def timings(self) -> dict:
+        """Seconds spent in `run` altogether, in magnetic solves and in magnetic force
+        evaluation (the rest is DEM), with solve and evaluation counts."""
+        solves, evals, iters, ts, tf, total = self._sim.magnetic_stats()
+        return {"run_s": total, "magnetic_solve_s": ts, "magnetic_force_s": tf, "dem_s": total - ts - tf,
+                "solves": solves, "evaluations": evals, "last_gmres_iterations": iters}
 
     def wall_force(self, wall: int) -> np.ndarray:
         """Force [N] the particles exert on ``walls[wall]`` (summed over a box's planes)."""

@@ -25,6 +25,8 @@ fn check_len(name: &str, got: usize, n: usize) -> PyResult<()> {
 #[pyclass(module = "ferrox._core")]
 pub struct DemSim {
     sim: dem::Simulation,
+    magnetics: Option<ferrox_coupling::PowderMagnetics>,
+    run_seconds: f64,
 }
 
 #[pymethods]
@@ -77,14 +79,100 @@ impl DemSim {
         }
         let g = vec3("gravity", &gravity)?;
         let sim = dem::Simulation::new(p, models, n_materials, ws, g, dt, skin).map_err(to_py)?;
-        Ok(DemSim { sim })
+        Ok(DemSim { sim, magnetics: None, run_seconds: 0.0 })
+    }
+
+    /// Makes the particles magnetic: `chi` (0: not soft), `m_body` (n, 3) body-frame
+    /// magnetization of permanent particles [A/m] (zero rows: not permanent), with the
+    /// sources of `system`; gradient "analytic" or "six-point" (delta = `delta_fraction` of the
+    /// radius); soft magnetizations re-solved when a particle moved `resolve_fraction` of its
+    /// radius since the last solve.
+    #[pyo3(signature = (system, chi, m_body, gradient, delta_fraction, resolve_fraction, tolerance))]
+    #[allow(clippy::too_many_arguments)]
+    fn set_magnetics(
+        &mut self,
+        system: &crate::System,
+        chi: PyReadonlyArray1<f64>,
+        m_body: PyReadonlyArray2<f64>,
+        gradient: &str,
+        delta_fraction: f64,
+        resolve_fraction: f64,
+        tolerance: f64,
+    ) -> PyResult<()> {
+        let n = self.sim.particles.len();
+        let chi = chi.as_array().to_vec();
+        check_len("chi", chi.len(), n)?;
+        let mb = rows3("magnetization", &m_body)?;
+        check_len("magnetization", mb.len(), n)?;
+        let kind = (0..n)
+            .map(|i| {
+                let perm = mb[i] != [0.0; 3];
+                if perm && chi[i] != 0.0 {
+                    return Err(PyValueError::new_err(format!(
+                        "invalid particle {i}: both chi = {} and a permanent magnetization; a particle is soft or permanent",
+                        chi[i]
+                    )));
+                }
+                Ok(if perm {
+                    ferrox_coupling::ParticleMagnet::Permanent { m_body: mb[i] }
+                } else if chi[i] != 0.0 {
+                    ferrox_coupling::ParticleMagnet::Soft { chi: chi[i] }
+                } else {
+                    ferrox_coupling::ParticleMagnet::None
+                })
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        let grad = match gradient {
+            "analytic" => ferrox_coupling::GradientMethod::Analytic,
+            "six-point" => ferrox_coupling::GradientMethod::SixPoint { fraction: delta_fraction },
+            _ => return Err(PyValueError::new_err(format!("invalid gradient = '{gradient}': expected 'analytic' or 'six-point'"))),
+        };
+        if !(tolerance > 0.0 && tolerance < 1.0) {
+            return Err(PyValueError::new_err(format!("invalid tolerance = {tolerance}: expected a number in (0, 1)")));
+        }
+        let mut opts = ferrox_magnetics::SolveOptions::default();
+        opts.gmres.tolerance = tolerance;
+        let pm = ferrox_coupling::PowderMagnetics::new(system.sources.clone(), kind, grad, resolve_fraction, opts).map_err(to_py)?;
+        self.magnetics = Some(pm);
+        self.sim.invalidate_forces();
+        Ok(())
+    }
+
+    /// Magnetization M [A/m] of each particle and the field H [A/m] at its centre, at the last
+    /// force evaluation.
+    fn magnetization<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        match &self.magnetics {
+            Some(m) => Ok(out3(py, m.m.clone())),
+            None => Err(PyValueError::new_err("no magnetics: pass magnetics= to DEMSimulation")),
+        }
+    }
+    fn magnetic_field<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        match &self.magnetics {
+            Some(m) => Ok(out3(py, m.h.clone())),
+            None => Err(PyValueError::new_err("no magnetics: pass magnetics= to DEMSimulation")),
+        }
+    }
+    /// Counters: solves, evaluations, last GMRES iterations, seconds in solves, in magnetic
+    /// force evaluation, and in `run` altogether.
+    fn magnetic_stats(&self) -> (u64, u64, usize, f64, f64, f64) {
+        match &self.magnetics {
+            Some(m) => (m.solves, m.evaluations, m.last_iterations, m.solve_seconds, m.force_seconds, self.run_seconds),
+            None => (0, 0, 0, 0.0, 0.0, self.run_seconds),
+        }
     }
 
     /// Advances `steps` steps with the GIL released.
     #[pyo3(signature = (steps, check_every=100))]
     fn run(&mut self, py: Python<'_>, steps: u64, check_every: u64) -> PyResult<()> {
         let sim = &mut self.sim;
-        py.allow_threads(|| sim.run(steps, check_every, None)).map_err(to_py)
+        let mag = self.magnetics.as_mut();
+        let t = std::time::Instant::now();
+        let r = py.allow_threads(|| match mag {
+            Some(m) => sim.run(steps, check_every, Some(m as &mut dyn dem::ExternalLoads)),
+            None => sim.run(steps, check_every, None),
+        });
+        self.run_seconds += t.elapsed().as_secs_f64();
+        r.map_err(to_py)
     }
 
     fn timestep_warnings(&self) -> Vec<String> {

@@ -181,8 +181,8 @@ fn d_m(a: PyReadonlyArray2<f64>, b: PyReadonlyArray2<f64>) -> PyResult<f64> {
 /// A magnetic system under construction. Python's `ferrox.MagneticSystem` drives it;
 /// `solve()` returns a [`Solved`] snapshot, so later solves never change earlier results.
 #[pyclass(module = "ferrox._core")]
-struct System {
-    sources: Vec<mag::Source>,
+pub(crate) struct System {
+    pub(crate) sources: Vec<mag::Source>,
     elements: mag::Elements,
 }
 

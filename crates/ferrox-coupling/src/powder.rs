@@ -1,0 +1,242 @@
+//! Magnetic powder: every DEM sphere is one uniformly magnetized sphere element of the method
+//! of moments (thesis Sec. 4.1-4.2, digest Sec. 5).
+//!
+//! - Soft particles (susceptibility chi): magnetizations from the MoM interaction solve with
+//!   the sources and all other particles. The solve is redone when any particle has moved more
+//!   than `resolve_fraction` of its radius since the last one (0: every step); between solves
+//!   the magnetizations are held and only the forces are re-evaluated at the new positions.
+//! - Permanent particles (chi = 0): |M| fixed, M = q M_body q* turns with the particle
+//!   (thesis eqs. 4.4-4.5); no solve, field evaluation only.
+//!
+//! Force and torque on particle i (eqs. 4.1-4.2): F = mu0 V (M . grad) H, tau = mu0 V M x H,
+//! H the field of the sources and of every other particle at the centre. A uniformly
+//! magnetized sphere's own field is uniform inside it (-M/3), so it adds nothing to grad H
+//! and M x (-M/3) = 0: the total field can be used as it is.
+//!
+//! Why spheres and not equal-volume cubes: the particles are spheres, and a uniformly
+//! magnetized sphere's outside field is exactly a point dipole's, so two touching elements
+//! interact as the geometry says; a cube of equal volume would put corners where there is no
+//! material and make the result depend on an orientation the sphere does not have.
+
+use ferrox_core::quat;
+use ferrox_core::vec3::{add, cross, scale, Mat3, Vec3};
+use ferrox_core::{FerroxError, Result};
+use ferrox_dem::{ExternalLoads, Particles};
+use ferrox_magnetics::{Elements, MagneticSystem, Shape, SolveOptions, Source, SphereMagnet, MU0};
+use rayon::prelude::*;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ParticleMagnet {
+    /// Not magnetic.
+    None,
+    /// Linear soft magnetic, susceptibility chi > 0.
+    Soft { chi: f64 },
+    /// Permanently magnetized: M in the particle's body frame [A/m].
+    Permanent { m_body: Vec3 },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GradientMethod {
+    /// Closed-form gradient of every element's field.
+    Analytic,
+    /// The thesis's six auxiliary points x +- delta e_k (delta = `fraction` of the radius)
+    /// with a linear least-squares fit per component, which for these six symmetric points is
+    /// the central difference (H(x + delta e_k) - H(x - delta e_k)) / (2 delta).
+    SixPoint { fraction: f64 },
+}
+
+pub struct PowderMagnetics {
+    pub sources: Vec<Source>,
+    pub kind: Vec<ParticleMagnet>,
+    pub gradient: GradientMethod,
+    pub resolve_fraction: f64,
+    pub options: SolveOptions,
+    /// Magnetization of each particle [A/m] (space frame) at the last evaluation.
+    pub m: Vec<Vec3>,
+    /// Field H [A/m] at each particle centre at the last evaluation.
+    pub h: Vec<Vec3>,
+    pub solves: u64,
+    pub evaluations: u64,
+    pub last_iterations: usize,
+    pub solve_seconds: f64,
+    pub force_seconds: f64,
+    x_solved: Vec<Vec3>,
+    m_soft: Vec<Vec3>,
+}
+
+impl PowderMagnetics {
+    pub fn new(sources: Vec<Source>, kind: Vec<ParticleMagnet>, gradient: GradientMethod, resolve_fraction: f64, options: SolveOptions) -> Result<Self> {
+        for (i, k) in kind.iter().enumerate() {
+            match k {
+                ParticleMagnet::Soft { chi } if !(chi.is_finite() && *chi > 0.0) => {
+                    return Err(FerroxError::invalid(format!("chi[{i}]"), chi, "a finite number > 0"));
+                }
+                ParticleMagnet::Permanent { m_body } if !m_body.iter().all(|c| c.is_finite()) => {
+                    return Err(FerroxError::invalid(format!("magnetization[{i}]"), format!("{m_body:?}"), "finite numbers [A/m]"));
+                }
+                _ => {}
+            }
+        }
+        if !(resolve_fraction.is_finite() && resolve_fraction >= 0.0) {
+            return Err(FerroxError::invalid("resolve_fraction", resolve_fraction, "a finite number >= 0 (0: solve every step)"));
+        }
+        if let GradientMethod::SixPoint { fraction } = gradient {
+            if !(fraction > 0.0 && fraction < 1.0) {
+                return Err(FerroxError::invalid("gradient_delta", fraction, "a fraction of the radius in (0, 1)"));
+            }
+        }
+        let n = kind.len();
+        Ok(PowderMagnetics {
+            sources,
+            kind,
+            gradient,
+            resolve_fraction,
+            options,
+            m: vec![[0.0; 3]; n],
+            h: vec![[0.0; 3]; n],
+            solves: 0,
+            evaluations: 0,
+            last_iterations: 0,
+            solve_seconds: 0.0,
+            force_seconds: 0.0,
+            x_solved: Vec::new(),
+            m_soft: vec![[0.0; 3]; n],
+        })
+    }
+
+    fn permanent_m(&self, p: &Particles, i: usize) -> Option<Vec3> {
+        match self.kind[i] {
+            ParticleMagnet::Permanent { m_body } => Some(quat::rotate(p.q[i], m_body)),
+            _ => None,
+        }
+    }
+
+    fn needs_solve(&self, p: &Particles) -> bool {
+        if !self.kind.iter().any(|k| matches!(k, ParticleMagnet::Soft { .. })) {
+            return false;
+        }
+        if self.x_solved.len() != p.len() {
+            return true;
+        }
+        let f = self.resolve_fraction;
+        (0..p.len()).any(|i| {
+            let d = ferrox_core::vec3::sub(p.x[i], self.x_solved[i]);
+            let lim = f * p.radius[i];
+            d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > lim * lim
+        })
+    }
+
+    /// Solves the soft particles' magnetizations with the sources and the permanent particles
+    /// (as sphere magnets) held.
+    fn solve(&mut self, p: &Particles) -> Result<()> {
+        let t = std::time::Instant::now();
+        let mut sources = self.sources.clone();
+        let mut soft = Vec::new();
+        for i in 0..p.len() {
+            if let Some(m) = self.permanent_m(p, i) {
+                sources.push(Source::Sphere(SphereMagnet { center: p.x[i], radius: p.radius[i], m }));
+            } else if let ParticleMagnet::Soft { chi } = self.kind[i] {
+                soft.push((i, chi));
+            }
+        }
+        let mut el = Elements::default();
+        let centers: Vec<Vec3> = soft.iter().map(|&(i, _)| p.x[i]).collect();
+        let sizes: Vec<Vec3> = soft.iter().map(|&(i, _)| [2.0 * p.radius[i]; 3]).collect();
+        let chi: Vec<f64> = soft.iter().map(|&(_, c)| c).collect();
+        el.add_set("powder", &centers, &sizes, &chi, Shape::Sphere)?;
+        let sys = MagneticSystem { sources, elements: el };
+        let sol = sys.solve(&self.options)?;
+        for (k, &(i, _)) in soft.iter().enumerate() {
+            self.m_soft[i] = sol.m[k];
+        }
+        self.last_iterations = sol.report.iterations;
+        self.x_solved = p.x.clone();
+        self.solves += 1;
+        self.solve_seconds += t.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// Magnetizations of all particles now: solved (soft) or turned (permanent).
+    fn current_m(&self, p: &Particles) -> Vec<Vec3> {
+        (0..p.len())
+            .map(|i| match self.kind[i] {
+                ParticleMagnet::Soft { .. } => self.m_soft[i],
+                ParticleMagnet::Permanent { m_body } => quat::rotate(p.q[i], m_body),
+                ParticleMagnet::None => [0.0; 3],
+            })
+            .collect()
+    }
+
+    /// Field and gradient at every particle centre from the sources and all particles.
+    pub fn fields(&self, p: &Particles, m: &[Vec3]) -> Result<(Vec<Vec3>, Vec<Mat3>)> {
+        let magnetic: Vec<usize> = (0..p.len()).filter(|&i| m[i] != [0.0; 3]).collect();
+        let mut el = Elements::default();
+        if !magnetic.is_empty() {
+            let c: Vec<Vec3> = magnetic.iter().map(|&i| p.x[i]).collect();
+            let s: Vec<Vec3> = magnetic.iter().map(|&i| [2.0 * p.radius[i]; 3]).collect();
+            let chi = vec![0.0; magnetic.len()];
+            el.add_set("powder", &c, &s, &chi, Shape::Sphere)?;
+        }
+        let mm: Vec<Vec3> = magnetic.iter().map(|&i| m[i]).collect();
+        let sys = MagneticSystem { sources: self.sources.clone(), elements: el };
+        let grad = self.gradient;
+        let out: Vec<(Vec3, Mat3)> = (0..p.len())
+            .into_par_iter()
+            .map(|i| match grad {
+                GradientMethod::Analytic => sys.field_at(&mm, p.x[i], None, true),
+                GradientMethod::SixPoint { fraction } => {
+                    let h0 = sys.field_at(&mm, p.x[i], None, false).0;
+                    let d = fraction * p.radius[i];
+                    let mut g = [[0.0; 3]; 3];
+                    for k in 0..3 {
+                        let mut a = p.x[i];
+                        let mut b = p.x[i];
+                        a[k] += d;
+                        b[k] -= d;
+                        let ha = sys.field_at(&mm, a, None, false).0;
+                        let hb = sys.field_at(&mm, b, None, false).0;
+                        for c in 0..3 {
+                            g[c][k] = (ha[c] - hb[c]) / (2.0 * d);
+                        }
+                    }
+                    (h0, g)
+                }
+            })
+            .collect();
+        Ok(out.into_iter().unzip())
+    }
+}
+
+impl ExternalLoads for PowderMagnetics {
+    fn apply(&mut self, p: &Particles, _time: f64, force: &mut [Vec3], torque: &mut [Vec3]) -> Result<()> {
+        if self.kind.len() != p.len() {
+            return Err(FerroxError::invalid("magnetics", format!("{} particle kinds", self.kind.len()), format!("one per particle ({})", p.len())));
+        }
+        if self.needs_solve(p) {
+            self.solve(p)?;
+        }
+        let t = std::time::Instant::now();
+        let m = self.current_m(p);
+        let (h, g) = self.fields(p, &m)?;
+        for i in 0..p.len() {
+            let mi = m[i];
+            if mi == [0.0; 3] {
+                continue;
+            }
+            let c = MU0 * 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3);
+            let gi = &g[i];
+            let f = [
+                c * (gi[0][0] * mi[0] + gi[0][1] * mi[1] + gi[0][2] * mi[2]),
+                c * (gi[1][0] * mi[0] + gi[1][1] * mi[1] + gi[1][2] * mi[2]),
+                c * (gi[2][0] * mi[0] + gi[2][1] * mi[1] + gi[2][2] * mi[2]),
+            ];
+            force[i] = add(force[i], f);
+            torque[i] = add(torque[i], scale(cross(mi, h[i]), c));
+        }
+        self.m = m;
+        self.h = h;
+        self.evaluations += 1;
+        self.force_seconds += t.elapsed().as_secs_f64();
+        Ok(())
+    }
+}
