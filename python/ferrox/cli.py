@@ -13,8 +13,9 @@ def _cmd_field(args) -> int:
     from .config import CaseError, load_case
     from .fieldcase import run_field_case
 
+    from .config import FieldCase
     try:
-        case = load_case(args.case, args.set)
+        case = load_case(args.case, args.set, model=FieldCase)
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -26,6 +27,43 @@ def _cmd_field(args) -> int:
         return 2
     _print_files(run)
     return 0
+
+
+def _cmd_run(args) -> int:
+    from .cases import BUILTIN
+    from .config import CaseError, load_case
+
+    source = args.case
+    try:
+        if source in BUILTIN and not Path(source).exists():
+            case = BUILTIN[source]()
+            if args.set:
+                case = load_case(case.model_dump(exclude_none=True), args.set)
+        else:
+            case = load_case(source, args.set)
+    except CaseError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path("runs") / Path(source).stem
+    try:
+        if case.kind == "powder":
+            from .powdercase import run_powder_case
+            run_powder_case(case, out)
+        else:
+            from .fieldcase import run_field_case
+            _print_files(run_field_case(case, out))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except _core_solver_error() as e:
+        print(f"error: the run stopped: {e}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _core_solver_error():
+    from . import SolverError
+    return SolverError
 
 
 def _print_files(run):
@@ -81,6 +119,12 @@ def main(argv=None) -> int:
     f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a case value by dotted key, e.g. blocks.0.chi=999")
     f.set_defaults(fn=_cmd_field)
+    r = sub.add_parser("run", help="run a case file (field or powder) or a built-in case into a run folder")
+    r.add_argument("case", help="case file (TOML) or built-in case name (see `ferrox cases`)")
+    r.add_argument("--out", help="run folder (default runs/<case name>)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a case value by dotted key, e.g. run.steps=2000")
+    r.set_defaults(fn=_cmd_run)
     d = sub.add_parser("demo", help="run the built-in demo case (thesis Sec. 2.2.3)")
     d.add_argument("--out", default="runs/demo")
     d.set_defaults(fn=_cmd_demo)

@@ -195,7 +195,10 @@ def parse_value(text: str):
         return text
 
 
-def load_case(source: str | Path | dict, overrides: list[str] | None = None) -> FieldCase:
+def load_case(source: str | Path | dict, overrides: list[str] | None = None, model=None):
+    """Reads, overrides and validates a case. The schema is ``model``, or chosen by the
+    case's ``kind``: "field" (default, :class:`FieldCase`) or "powder"
+    (:class:`ferrox.powdercase.PowderCase`)."""
     if isinstance(source, dict):
         data, name = dict(source), "case"
     else:
@@ -217,7 +220,15 @@ def load_case(source: str | Path | dict, overrides: list[str] | None = None) -> 
             raise CaseError(f"invalid --set {ov!r}: {e}") from None
     if not isinstance(source, dict):
         data.setdefault("base_dir", str(Path(source).resolve().parent))
+    if model is None:
+        kind = data.get("kind", "field")
+        if kind == "powder":
+            from .powdercase import PowderCase as model
+        elif kind == "field":
+            model = FieldCase
+        else:
+            raise CaseError(f"{name}: invalid kind = {kind!r}: expected 'field' or 'powder'")
     try:
-        return FieldCase.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as e:
         raise CaseError(_format(e, name)) from None

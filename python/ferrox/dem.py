@@ -187,10 +187,12 @@ class PowderMagnetics:
     particle; chi = 0). ``gradient``: "analytic" or "six-point" (the thesis's 6 auxiliary
     points at +- ``gradient_delta`` radii with a linear fit). Soft magnetizations are
     re-solved when a particle has moved ``resolve_displacement`` radii since the last solve
-    (0: every step); the forces are re-evaluated every step."""
+    (0: every step); the forces are re-evaluated every step. ``forces=False`` with every
+    position held evaluates torques only (no field gradients; 4x cheaper)."""
 
     def __init__(self, sources=(), applied_H=None, applied_B=None, chi=None, polarization=None,
-                 gradient="analytic", gradient_delta=0.1, resolve_displacement=0.02, tolerance=1e-8):
+                 gradient="analytic", gradient_delta=0.1, resolve_displacement=0.02, tolerance=1e-8,
+                 forces=True):
         from .magnetics import MU0, BoxConductor, CircularCoil, CuboidMagnet, RectangularCoil, SphereMagnet
         self.sources = list(sources)
         for i, src in enumerate(self.sources):
@@ -210,6 +212,7 @@ class PowderMagnetics:
         self.gradient_delta = _scalar("gradient_delta", gradient_delta, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         self.resolve_displacement = _scalar("resolve_displacement", resolve_displacement, lo=0.0)
         self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        self.forces = bool(forces)
 
     def _attach(self, sim, n):
         from .magnetics import MU0
@@ -230,7 +233,7 @@ class PowderMagnetics:
                 raise ValueError(f"invalid polarization: shape {np.shape(self.polarization)}, expected (3,) or ({n}, 3) finite [T]")
             m = np.ascontiguousarray(J / MU0)
         sim.set_magnetics(core, np.ascontiguousarray(chi), m, self.gradient, self.gradient_delta,
-                          self.resolve_displacement, self.tolerance)
+                          self.resolve_displacement, self.tolerance, self.forces)
 
 
 def _pair_table(contact, n_materials):

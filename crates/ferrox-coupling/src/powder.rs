@@ -51,6 +51,9 @@ pub struct PowderMagnetics {
     pub gradient: GradientMethod,
     pub resolve_fraction: f64,
     pub options: SolveOptions,
+    /// Evaluate forces even when no particle can move (they are reported); off, a powder
+    /// with every position held gets torques only (no field gradients).
+    pub forces: bool,
     /// Magnetization of each particle [A/m] (space frame) at the last evaluation.
     pub m: Vec<Vec3>,
     /// Field H [A/m] at each particle centre at the last evaluation.
@@ -92,6 +95,7 @@ impl PowderMagnetics {
             gradient,
             resolve_fraction,
             options,
+            forces: true,
             m: vec![[0.0; 3]; n],
             h: vec![[0.0; 3]; n],
             solves: 0,
@@ -145,7 +149,9 @@ impl PowderMagnetics {
         let chi: Vec<f64> = soft.iter().map(|&(_, c)| c).collect();
         el.add_set("powder", &centers, &sizes, &chi, Shape::Sphere)?;
         let sys = MagneticSystem { sources, elements: el };
-        let sol = sys.solve(&self.options)?;
+        // no overlap check: a sphere pressed onto a magnet's face overlaps it by its contact
+        // overlap, which the contact model allows
+        let sol = sys.solve_unchecked(&self.options)?;
         for (k, &(i, _)) in soft.iter().enumerate() {
             self.m_soft[i] = sol.m[k];
         }
@@ -168,24 +174,73 @@ impl PowderMagnetics {
     }
 
     /// Field and gradient at every particle centre from the sources and all particles.
-    pub fn fields(&self, p: &Particles, m: &[Vec3]) -> Result<(Vec<Vec3>, Vec<Mat3>)> {
-        let magnetic: Vec<usize> = (0..p.len()).filter(|&i| m[i] != [0.0; 3]).collect();
-        let mut el = Elements::default();
-        if !magnetic.is_empty() {
-            let c: Vec<Vec3> = magnetic.iter().map(|&i| p.x[i]).collect();
-            let s: Vec<Vec3> = magnetic.iter().map(|&i| [2.0 * p.radius[i]; 3]).collect();
-            let chi = vec![0.0; magnetic.len()];
-            el.add_set("powder", &c, &s, &chi, Shape::Sphere)?;
-        }
-        let mm: Vec<Vec3> = magnetic.iter().map(|&i| m[i]).collect();
-        let sys = MagneticSystem { sources: self.sources.clone(), elements: el };
+    /// Particles act as the uniformly magnetized spheres they are: outside, exactly point
+    /// dipoles of moment V M; inside (only its own centre, or a deep overlap), the uniform
+    /// -M/3 with no gradient. Written out here rather than through the general element
+    /// tensors because this O(N^2) sum is the powder's hot loop.
+    pub fn fields(&self, p: &Particles, m: &[Vec3], with_gradient: bool) -> Result<(Vec<Vec3>, Vec<Mat3>)> {
+        let n = p.len();
+        let magnetic: Vec<usize> = (0..n).filter(|&i| m[i] != [0.0; 3]).collect();
+        // structure of arrays of the magnetic particles: position, moment / (4 pi), radius^2
+        let xs: Vec<Vec3> = magnetic.iter().map(|&j| p.x[j]).collect();
+        let k4pi = 1.0 / (4.0 * std::f64::consts::PI);
+        let mom: Vec<Vec3> = magnetic
+            .iter()
+            .map(|&j| scale(m[j], 4.0 / 3.0 * std::f64::consts::PI * p.radius[j].powi(3) * k4pi))
+            .collect();
+        let r2: Vec<f64> = magnetic.iter().map(|&j| p.radius[j] * p.radius[j]).collect();
+        let mv: Vec<Vec3> = magnetic.iter().map(|&j| m[j]).collect();
+        let srcs = &self.sources;
         let grad = self.gradient;
-        let out: Vec<(Vec3, Mat3)> = (0..p.len())
+        let eval = |x: Vec3, want_g: bool| -> (Vec3, Mat3) {
+            let mut h = [0.0; 3];
+            let mut g = [[0.0; 3]; 3];
+            for s in srcs {
+                h = add(h, s.h(x));
+                if want_g {
+                    let gs = s.gradient(x);
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            g[a][b] += gs[a][b];
+                        }
+                    }
+                }
+            }
+            for k in 0..xs.len() {
+                let r = ferrox_core::vec3::sub(x, xs[k]);
+                let d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                if d2 < r2[k] {
+                    // inside sphere k: uniform -M/3
+                    h = add(h, scale(mv[k], -1.0 / 3.0));
+                    continue;
+                }
+                let q = mom[k];
+                let inv2 = 1.0 / d2;
+                let inv3 = inv2 * inv2.sqrt();
+                let mr = q[0] * r[0] + q[1] * r[1] + q[2] * r[2];
+                let c = 3.0 * mr * inv2;
+                h[0] += (c * r[0] - q[0]) * inv3;
+                h[1] += (c * r[1] - q[1]) * inv3;
+                h[2] += (c * r[2] - q[2]) * inv3;
+                if want_g {
+                    // d_b H_a = 3 [ (q_b r_a + q_a r_b + (q.r) delta_ab) / r^5 - 5 (q.r) r_a r_b / r^7 ]
+                    let inv5 = 3.0 * inv3 * inv2;
+                    let f = 5.0 * mr * inv2;
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            let delta = if a == b { mr } else { 0.0 };
+                            g[a][b] += inv5 * (q[b] * r[a] + q[a] * r[b] + delta - f * r[a] * r[b]);
+                        }
+                    }
+                }
+            }
+            (h, g)
+        };
+        let out: Vec<(Vec3, Mat3)> = (0..n)
             .into_par_iter()
             .map(|i| match grad {
-                GradientMethod::Analytic => sys.field_at(&mm, p.x[i], None, true),
-                GradientMethod::SixPoint { fraction } => {
-                    let h0 = sys.field_at(&mm, p.x[i], None, false).0;
+                GradientMethod::SixPoint { fraction } if with_gradient => {
+                    let h0 = eval(p.x[i], false).0;
                     let d = fraction * p.radius[i];
                     let mut g = [[0.0; 3]; 3];
                     for k in 0..3 {
@@ -193,14 +248,15 @@ impl PowderMagnetics {
                         let mut b = p.x[i];
                         a[k] += d;
                         b[k] -= d;
-                        let ha = sys.field_at(&mm, a, None, false).0;
-                        let hb = sys.field_at(&mm, b, None, false).0;
+                        let ha = eval(a, false).0;
+                        let hb = eval(b, false).0;
                         for c in 0..3 {
                             g[c][k] = (ha[c] - hb[c]) / (2.0 * d);
                         }
                     }
                     (h0, g)
                 }
+                _ => eval(p.x[i], with_gradient),
             })
             .collect();
         Ok(out.into_iter().unzip())
@@ -217,7 +273,9 @@ impl ExternalLoads for PowderMagnetics {
         }
         let t = std::time::Instant::now();
         let m = self.current_m(p);
-        let (h, g) = self.fields(p, &m)?;
+        // with every particle held in place and `forces` off only the torques are wanted
+        let want_g = self.forces || p.fixed_translation.iter().any(|f| !f);
+        let (h, g) = self.fields(p, &m, want_g)?;
         for i in 0..p.len() {
             let mi = m[i];
             if mi == [0.0; 3] {

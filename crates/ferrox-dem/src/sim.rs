@@ -576,6 +576,15 @@ impl Simulation {
         Ok(())
     }
 
+    /// Evaluates the forces (and the external loads) at the current state without stepping,
+    /// if they are not current.
+    pub fn prime(&mut self, mut ext: Option<&mut dyn ExternalLoads>) -> Result<()> {
+        if !self.forces_valid {
+            self.compute_forces(&mut ext, false)?;
+        }
+        Ok(())
+    }
+
     /// One velocity-Verlet step: half kick, drift, forces at the new positions (with the
     /// half-step velocities in the dashpots and the tangential spring), half kick.
     pub fn step_once(&mut self, ext: &mut Option<&mut dyn ExternalLoads>) -> Result<()> {

@@ -87,7 +87,7 @@ impl DemSim {
     /// sources of `system`; gradient "analytic" or "six-point" (delta = `delta_fraction` of the
     /// radius); soft magnetizations re-solved when a particle moved `resolve_fraction` of its
     /// radius since the last solve.
-    #[pyo3(signature = (system, chi, m_body, gradient, delta_fraction, resolve_fraction, tolerance))]
+    #[pyo3(signature = (system, chi, m_body, gradient, delta_fraction, resolve_fraction, tolerance, forces=true))]
     #[allow(clippy::too_many_arguments)]
     fn set_magnetics(
         &mut self,
@@ -98,6 +98,7 @@ impl DemSim {
         delta_fraction: f64,
         resolve_fraction: f64,
         tolerance: f64,
+        forces: bool,
     ) -> PyResult<()> {
         let n = self.sim.particles.len();
         let chi = chi.as_array().to_vec();
@@ -132,7 +133,8 @@ impl DemSim {
         }
         let mut opts = ferrox_magnetics::SolveOptions::default();
         opts.gmres.tolerance = tolerance;
-        let pm = ferrox_coupling::PowderMagnetics::new(system.sources.clone(), kind, grad, resolve_fraction, opts).map_err(to_py)?;
+        let mut pm = ferrox_coupling::PowderMagnetics::new(system.sources.clone(), kind, grad, resolve_fraction, opts).map_err(to_py)?;
+        pm.forces = forces;
         self.magnetics = Some(pm);
         self.sim.invalidate_forces();
         Ok(())
@@ -172,6 +174,15 @@ impl DemSim {
             None => sim.run(steps, check_every, None),
         });
         self.run_seconds += t.elapsed().as_secs_f64();
+        r.map_err(to_py)
+    }
+
+    /// Forces and magnetic state at the current time, without a step.
+    fn prime(&mut self) -> PyResult<()> {
+        let r = match self.magnetics.as_mut() {
+            Some(m) => self.sim.prime(Some(m as &mut dyn dem::ExternalLoads)),
+            None => self.sim.prime(None),
+        };
         r.map_err(to_py)
     }
 

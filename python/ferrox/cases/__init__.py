@@ -30,6 +30,23 @@ def thesis_check() -> FieldCase:
     })
 
 
-BUILTIN = {"thesis_check": thesis_check}
+def _case_file(name: str):
+    from pathlib import Path
 
-__all__ = ["BUILTIN", "thesis_check"]
+    here = Path(__file__).resolve().parent / "files" / f"{name}.toml"
+    return load_case(here)
+
+
+def steel_balls():
+    """Thesis Sec. 4.1: 968 steel balls (mu_r 1000) jump to a 10 mm cube magnet and form chains."""
+    return _case_file("steel_balls")
+
+
+def bonded_magnet():
+    """Thesis Sec. 4.2: 3146 magnetized particles in a die turned by 0.5 T, friction swept."""
+    return _case_file("bonded_magnet")
+
+
+BUILTIN = {"thesis_check": thesis_check, "steel_balls": steel_balls, "bonded_magnet": bonded_magnet}
+
+__all__ = ["BUILTIN", "bonded_magnet", "steel_balls", "thesis_check"]
