@@ -43,6 +43,26 @@ def test_two_soft_spheres_match_the_self_consistent_dipole_pair(d_over_r):
         assert abs(sim.forces[0, 2] / F0 - 1) < 5 * (R / d) ** 3
 
 
+def test_saturated_spheres_attract_as_dipoles_of_the_saturation_moment():
+    # in 5 T both spheres saturate (J_s = 1.5 T), along the field by symmetry, so the force
+    # is the dipole pair's with m = V J_s / mu0
+    Js, d = 1.5, 2.5 * R
+    sp = fx.Spheres([[0, 0, 0], [0, 0, d]], R, 7780.0, fixed_translation=True)
+    mag = fx.PowderMagnetics(applied_B=(0, 0, 5.0), chi=999.0, saturation=Js)
+    sim = fx.DEMSimulation(sp, fx.LinearSpringDashpot(800.0, 0.6, 0.5), gravity=(0, 0, 0), dt=1e-6, magnetics=mag)
+    sim.run(1)
+    m = V * Js / MU0
+    assert sim.polarization[:, 2] == pytest.approx([Js, Js], rel=1e-6)
+    assert sim.forces[0, 2] == pytest.approx(3 * MU0 * m * m / (2 * math.pi * d**4), rel=1e-5)
+    # in a weak field it stays linear
+    lin = pair_force(999.0, d).forces[0, 2]
+    sp2 = fx.Spheres([[0, 0, 0], [0, 0, d]], R, 7780.0, fixed_translation=True)
+    sim2 = fx.DEMSimulation(sp2, fx.LinearSpringDashpot(800.0, 0.6, 0.5), gravity=(0, 0, 0), dt=1e-6,
+                            magnetics=fx.PowderMagnetics(applied_H=(0, 0, H0), chi=999.0, saturation=Js))
+    sim2.run(1)
+    assert sim2.forces[0, 2] == pytest.approx(lin, rel=1e-12)
+
+
 def test_six_point_gradient_converges_to_the_analytic_one():
     # central differences over +-delta: error O(delta^2); at contact, delta = 0.1 r
     a = pair_force(999.0, 2 * R).forces[0, 2]

@@ -188,11 +188,13 @@ class PowderMagnetics:
     points at +- ``gradient_delta`` radii with a linear fit). Soft magnetizations are
     re-solved when a particle has moved ``resolve_displacement`` radii since the last solve
     (0: every step); the forces are re-evaluated every step. ``forces=False`` with every
-    position held evaluates torques only (no field gradients; 4x cheaper)."""
+    position held evaluates torques only (no field gradients; 4x cheaper). ``saturation``:
+    the soft particles' saturation polarization J_s [T] (None: linear in any field); with it
+    M = chi_s H_in, chi_s = min(chi, M_s / |H_in|), by fixed-point iteration."""
 
     def __init__(self, sources=(), applied_H=None, applied_B=None, chi=None, polarization=None,
                  gradient="analytic", gradient_delta=0.1, resolve_displacement=0.02, tolerance=1e-8,
-                 forces=True):
+                 forces=True, saturation=None):
         from .magnetics import MU0, BoxConductor, CircularCoil, CuboidMagnet, RectangularCoil, SphereMagnet
         self.sources = list(sources)
         for i, src in enumerate(self.sources):
@@ -213,6 +215,7 @@ class PowderMagnetics:
         self.resolve_displacement = _scalar("resolve_displacement", resolve_displacement, lo=0.0)
         self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         self.forces = bool(forces)
+        self.saturation = None if saturation is None else _scalar("saturation", saturation, lo=0.0, lo_open=True)
 
     def _attach(self, sim, n):
         from .magnetics import MU0
@@ -233,7 +236,8 @@ class PowderMagnetics:
                 raise ValueError(f"invalid polarization: shape {np.shape(self.polarization)}, expected (3,) or ({n}, 3) finite [T]")
             m = np.ascontiguousarray(J / MU0)
         sim.set_magnetics(core, np.ascontiguousarray(chi), m, self.gradient, self.gradient_delta,
-                          self.resolve_displacement, self.tolerance, self.forces)
+                          self.resolve_displacement, self.tolerance, self.forces,
+                          None if self.saturation is None else self.saturation / MU0)
 
 
 def _pair_table(contact, n_materials):

@@ -51,6 +51,10 @@ pub struct PowderMagnetics {
     pub gradient: GradientMethod,
     pub resolve_fraction: f64,
     pub options: SolveOptions,
+    /// Saturation magnetization M_s [A/m] of the soft particles (None: linear to any field).
+    /// With it, M = chi_s H_in with the secant susceptibility chi_s = min(chi, M_s / |H_in|),
+    /// found by fixed-point iteration over linear solves.
+    pub saturation: Option<f64>,
     /// Evaluate forces even when no particle can move (they are reported); off, a powder
     /// with every position held gets torques only (no field gradients).
     pub forces: bool,
@@ -96,6 +100,7 @@ impl PowderMagnetics {
             resolve_fraction,
             options,
             forces: true,
+            saturation: None,
             m: vec![[0.0; 3]; n],
             h: vec![[0.0; 3]; n],
             solves: 0,
@@ -143,19 +148,55 @@ impl PowderMagnetics {
                 soft.push((i, chi));
             }
         }
-        let mut el = Elements::default();
         let centers: Vec<Vec3> = soft.iter().map(|&(i, _)| p.x[i]).collect();
         let sizes: Vec<Vec3> = soft.iter().map(|&(i, _)| [2.0 * p.radius[i]; 3]).collect();
-        let chi: Vec<f64> = soft.iter().map(|&(_, c)| c).collect();
-        el.add_set("powder", &centers, &sizes, &chi, Shape::Sphere)?;
-        let sys = MagneticSystem { sources, elements: el };
-        // no overlap check: a sphere pressed onto a magnet's face overlaps it by its contact
-        // overlap, which the contact model allows
-        let sol = sys.solve_unchecked(&self.options)?;
-        for (k, &(i, _)) in soft.iter().enumerate() {
-            self.m_soft[i] = sol.m[k];
+        let chi0: Vec<f64> = soft.iter().map(|&(_, c)| c).collect();
+        let mut chi = chi0.clone();
+        let mut iterations = 0;
+        let mut m_prev: Option<Vec<Vec3>> = None;
+        let mut report_iters = 0;
+        loop {
+            let mut el = Elements::default();
+            el.add_set("powder", &centers, &sizes, &chi, Shape::Sphere)?;
+            let sys = MagneticSystem { sources: sources.clone(), elements: el };
+            // no overlap check: a sphere pressed onto a magnet's face overlaps it by its
+            // contact overlap, which the contact model allows
+            let sol = sys.solve_unchecked(&self.options)?;
+            report_iters += sol.report.iterations;
+            iterations += 1;
+            let Some(ms) = self.saturation else {
+                for (k, &(i, _)) in soft.iter().enumerate() {
+                    self.m_soft[i] = sol.m[k];
+                }
+                break;
+            };
+            // secant susceptibility from the interior field H_in = M / chi
+            let mut changed = 0.0f64;
+            let mut new_chi = chi.clone();
+            for k in 0..soft.len() {
+                let hin = ferrox_core::vec3::norm(sol.m[k]) / chi[k];
+                new_chi[k] = if hin * chi0[k] > ms { ms / hin } else { chi0[k] };
+                if let Some(mp) = &m_prev {
+                    let d = ferrox_core::vec3::norm(ferrox_core::vec3::sub(sol.m[k], mp[k]));
+                    changed = changed.max(d / ms);
+                } else {
+                    changed = f64::INFINITY;
+                }
+            }
+            let done = changed < 1e-6 || iterations >= 100;
+            if done {
+                if changed >= 1e-6 {
+                    return Err(FerroxError::NotConverged { solver: "saturation fixed point".into(), iterations, residual: changed, tolerance: 1e-6 });
+                }
+                for (k, &(i, _)) in soft.iter().enumerate() {
+                    self.m_soft[i] = sol.m[k];
+                }
+                break;
+            }
+            m_prev = Some(sol.m.clone());
+            chi = new_chi;
         }
-        self.last_iterations = sol.report.iterations;
+        self.last_iterations = report_iters;
         self.x_solved = p.x.clone();
         self.solves += 1;
         self.solve_seconds += t.elapsed().as_secs_f64();

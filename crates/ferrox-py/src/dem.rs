@@ -87,7 +87,7 @@ impl DemSim {
     /// sources of `system`; gradient "analytic" or "six-point" (delta = `delta_fraction` of the
     /// radius); soft magnetizations re-solved when a particle moved `resolve_fraction` of its
     /// radius since the last solve.
-    #[pyo3(signature = (system, chi, m_body, gradient, delta_fraction, resolve_fraction, tolerance, forces=true))]
+    #[pyo3(signature = (system, chi, m_body, gradient, delta_fraction, resolve_fraction, tolerance, forces=true, saturation=None))]
     #[allow(clippy::too_many_arguments)]
     fn set_magnetics(
         &mut self,
@@ -99,6 +99,7 @@ impl DemSim {
         resolve_fraction: f64,
         tolerance: f64,
         forces: bool,
+        saturation: Option<f64>,
     ) -> PyResult<()> {
         let n = self.sim.particles.len();
         let chi = chi.as_array().to_vec();
@@ -135,6 +136,12 @@ impl DemSim {
         opts.gmres.tolerance = tolerance;
         let mut pm = ferrox_coupling::PowderMagnetics::new(system.sources.clone(), kind, grad, resolve_fraction, opts).map_err(to_py)?;
         pm.forces = forces;
+        if let Some(ms) = saturation {
+            if !(ms.is_finite() && ms > 0.0) {
+                return Err(PyValueError::new_err(format!("invalid saturation = {ms} A/m: expected a finite number > 0")));
+            }
+        }
+        pm.saturation = saturation;
         self.magnetics = Some(pm);
         self.sim.invalidate_forces();
         Ok(())

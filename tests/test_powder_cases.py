@@ -1,0 +1,78 @@
+"""The thesis's powder cases through `ferrox run`, at small sizes (the full runs are in
+docs/validation.md)."""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ferrox.cli import main
+from ferrox.config import CaseError, load_case
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_case_files_are_the_builtins():
+    for name in ("steel_balls", "bonded_magnet"):
+        a = (ROOT / "cases" / f"{name}.toml").read_text()
+        b = (ROOT / "python" / "ferrox" / "cases" / "files" / f"{name}.toml").read_text()
+        assert a == b, f"cases/{name}.toml and the built-in copy differ"
+
+
+def _series(path):
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def test_bonded_magnet_small_orients_faster_with_friction(tmp_path):
+    out = tmp_path / "bm"
+    rc = main(["run", str(ROOT / "cases" / "bonded_magnet.toml"), "--out", str(out),
+               "--set", "particles.count=250", "--set", "container.size=[0.0015, 0.0015]",
+               "--set", "run.steps=300", "--set", "sweep.friction=[0.0, 1.0]", "--set", "surface_map.shape=[11, 11]"])
+    assert rc == 0
+    s = _series(out / "series.csv")
+    assert {"time_s", "mean_My_T", "friction"} <= set(s)
+    summary = json.loads((out / "summary.json").read_text())
+    runs = {r["friction"]: r for r in summary["runs"]}
+    # random initial directions: mean J_y starts near 0 (|mean| < 3 sigma of 250 random unit
+    # vectors times 0.5 T) and grows towards the field
+    t0 = s["time_s"] == 0
+    assert np.all(np.abs(s["mean_My_T"][t0]) < 3 * 0.5 / np.sqrt(3 * 250))
+    for mu in (0.0, 1.0):
+        assert runs[mu]["final_mean_Jy_T"] > 0.1
+    # the thesis's finding (Fig. 4.10): friction damps the swing, so the powder lines up faster
+    assert runs[1.0]["final_mean_Jy_T"] > runs[0.0]["final_mean_Jy_T"]
+    for f in ("particles_mu0.pvd", "surface_Bz_mu1.csv", "surface_Bz_mu1.png", "series_mean_My_T.png", "bed.npz"):
+        assert (out / f).exists(), f
+    assert "std_Bz_T" in runs[1.0]["surface_map"]
+
+
+def test_steel_balls_small_rise_to_the_magnet(tmp_path):
+    out = tmp_path / "sb"
+    rc = main(["run", "steel_balls", "--out", str(out), "--set", "particles.count=150",
+               "--set", "container.radius=0.003", "--set", "run.steps=1500", "--set", "run.output_every=250",
+               "--set", "run.views_at=[0.0, 0.006]"])
+    assert rc == 0
+    s = _series(out / "series.csv")
+    # the balls jump: the highest ball rises from the bed towards the magnet 5 mm above it
+    assert s["max_z_m"][-1] > s["max_z_m"][0] + 1e-3
+    # they are magnetized along the magnet's (vertical) field
+    assert s["mean_Jz_T"][0] > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"][0]["clusters"]["count"] >= 1
+    t = summary["runs"][0]["timings_s"]
+    assert t["solves"] >= 1 and t["magnetic_force_s"] > 0
+    assert (out / "top_0000000.png").exists() and (out / "side_0001500.png").exists()
+
+
+def test_powder_case_errors_name_the_field(tmp_path):
+    with pytest.raises(CaseError, match="magnetization"):
+        load_case(ROOT / "cases" / "steel_balls.toml", ["magnetization.chi=-1"])
+    with pytest.raises(CaseError, match="container"):
+        load_case(ROOT / "cases" / "bonded_magnet.toml", ["container.shape='cylinder'"])
+    with pytest.raises(CaseError, match="particles.count"):
+        load_case(ROOT / "cases" / "bonded_magnet.toml", ["particles.count=0"])
+    assert main(["run", str(ROOT / "cases" / "steel_balls.toml"), "--set", "run.dt=-1", "--out", str(tmp_path / "x")]) == 2
