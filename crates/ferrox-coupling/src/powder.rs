@@ -22,7 +22,7 @@ use ferrox_core::quat;
 use ferrox_core::vec3::{add, cross, scale, Mat3, Vec3};
 use ferrox_core::{FerroxError, Result};
 use ferrox_dem::{ExternalLoads, Particles};
-use ferrox_magnetics::{Elements, MagneticSystem, Shape, SolveOptions, Source, SphereMagnet, MU0};
+use ferrox_magnetics::{SolveOptions, Source, MU0};
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -69,6 +69,68 @@ pub struct PowderMagnetics {
     pub force_seconds: f64,
     x_solved: Vec<Vec3>,
     m_soft: Vec<Vec3>,
+    chi_secant: Vec<f64>,
+}
+
+/// H [A/m] at offset `r` from the centre of a uniformly magnetized sphere (M, radius):
+/// a point dipole of moment V M outside, -M/3 inside.
+#[inline(always)]
+fn sphere_field(r: Vec3, m: Vec3, radius: f64) -> Vec3 {
+    let d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+    if d2 < radius * radius {
+        return scale(m, -1.0 / 3.0);
+    }
+    let q = scale(m, radius * radius * radius / 3.0); // V M / (4 pi)
+    let inv2 = 1.0 / d2;
+    let inv3 = inv2 * inv2.sqrt();
+    let c = 3.0 * (q[0] * r[0] + q[1] * r[1] + q[2] * r[2]) * inv2;
+    [(c * r[0] - q[0]) * inv3, (c * r[1] - q[1]) * inv3, (c * r[2] - q[2]) * inv3]
+}
+
+/// The MoM operator of soft sphere elements: (A M)_k = M_k - chi_k sum_(l != k) H_l(x_k)
+/// + chi_k M_k / 3.
+struct SphereOperator<'a> {
+    x: &'a [Vec3],
+    r: &'a [f64],
+    chi: &'a [f64],
+}
+
+impl ferrox_core::krylov::LinearOperator for SphereOperator<'_> {
+    fn dim(&self) -> usize {
+        3 * self.x.len()
+    }
+    fn apply(&self, m: &[f64], y: &mut [f64]) {
+        y.par_chunks_mut(3).enumerate().for_each(|(k, yk)| {
+            let xk = self.x[k];
+            let mut h = [0.0; 3];
+            for l in 0..self.x.len() {
+                if l != k {
+                    let ml = [m[3 * l], m[3 * l + 1], m[3 * l + 2]];
+                    h = add(h, sphere_field(ferrox_core::vec3::sub(xk, self.x[l]), ml, self.r[l]));
+                }
+            }
+            let c = self.chi[k];
+            for d in 0..3 {
+                yk[d] = (1.0 + c / 3.0) * m[3 * k + d] - c * h[d];
+            }
+        });
+    }
+}
+
+/// Divides by each element's self term 1 + chi / 3.
+struct JacobiSphere<'a> {
+    chi: &'a [f64],
+}
+
+impl ferrox_core::krylov::Preconditioner for JacobiSphere<'_> {
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        for (k, c) in self.chi.iter().enumerate() {
+            let s = 1.0 / (1.0 + c / 3.0);
+            for d in 0..3 {
+                z[3 * k + d] = r[3 * k + d] * s;
+            }
+        }
+    }
 }
 
 impl PowderMagnetics {
@@ -110,6 +172,7 @@ impl PowderMagnetics {
             force_seconds: 0.0,
             x_solved: Vec::new(),
             m_soft: vec![[0.0; 3]; n],
+            chi_secant: Vec::new(),
         })
     }
 
@@ -136,67 +199,71 @@ impl PowderMagnetics {
     }
 
     /// Solves the soft particles' magnetizations with the sources and the permanent particles
-    /// (as sphere magnets) held.
+    /// held: M_k = chi_k (H_src(x_k) + sum_l H_l(x_k) - M_k / 3), the MoM equations of sphere
+    /// elements, by GMRES with a matrix-free dipole product (O(N^2) per product, no matrix),
+    /// started from the last solution, so a re-solve after a small move takes few iterations.
     fn solve(&mut self, p: &Particles) -> Result<()> {
         let t = std::time::Instant::now();
-        let mut sources = self.sources.clone();
-        let mut soft = Vec::new();
-        for i in 0..p.len() {
-            if let Some(m) = self.permanent_m(p, i) {
-                sources.push(Source::Sphere(SphereMagnet { center: p.x[i], radius: p.radius[i], m }));
-            } else if let ParticleMagnet::Soft { chi } = self.kind[i] {
-                soft.push((i, chi));
-            }
+        let soft: Vec<usize> = (0..p.len()).filter(|&i| matches!(self.kind[i], ParticleMagnet::Soft { .. })).collect();
+        let chi0: Vec<f64> = soft.iter().map(|&i| if let ParticleMagnet::Soft { chi } = self.kind[i] { chi } else { 0.0 }).collect();
+        if self.chi_secant.len() != p.len() {
+            self.chi_secant = (0..p.len()).map(|i| if let ParticleMagnet::Soft { chi } = self.kind[i] { chi } else { 0.0 }).collect();
         }
-        let centers: Vec<Vec3> = soft.iter().map(|&(i, _)| p.x[i]).collect();
-        let sizes: Vec<Vec3> = soft.iter().map(|&(i, _)| [2.0 * p.radius[i]; 3]).collect();
-        let chi0: Vec<f64> = soft.iter().map(|&(_, c)| c).collect();
-        let mut chi = chi0.clone();
+        // applied field at the soft particles: sources and permanent particles (dipoles)
+        let perm: Vec<(Vec3, Vec3, f64)> = (0..p.len())
+            .filter_map(|i| self.permanent_m(p, i).map(|m| (p.x[i], m, p.radius[i])))
+            .collect();
+        let h_src: Vec<Vec3> = soft
+            .par_iter()
+            .map(|&i| {
+                let x = p.x[i];
+                let mut h = [0.0; 3];
+                for s in &self.sources {
+                    h = add(h, s.h(x));
+                }
+                for (xp, m, r) in &perm {
+                    h = add(h, sphere_field(ferrox_core::vec3::sub(x, *xp), *m, *r));
+                }
+                h
+            })
+            .collect();
+        let xs: Vec<Vec3> = soft.iter().map(|&i| p.x[i]).collect();
+        let rs: Vec<f64> = soft.iter().map(|&i| p.radius[i]).collect();
+        let mut chi: Vec<f64> = soft.iter().map(|&i| self.chi_secant[i]).collect();
+        let mut x: Vec<f64> = soft.iter().flat_map(|&i| self.m_soft[i]).collect();
         let mut iterations = 0;
-        let mut m_prev: Option<Vec<Vec3>> = None;
-        let mut report_iters = 0;
+        let mut gmres_iters = 0;
         loop {
-            let mut el = Elements::default();
-            el.add_set("powder", &centers, &sizes, &chi, Shape::Sphere)?;
-            let sys = MagneticSystem { sources: sources.clone(), elements: el };
-            // no overlap check: a sphere pressed onto a magnet's face overlaps it by its
-            // contact overlap, which the contact model allows
-            let sol = sys.solve_unchecked(&self.options)?;
-            report_iters += sol.report.iterations;
+            let op = SphereOperator { x: &xs, r: &rs, chi: &chi };
+            let b: Vec<f64> = h_src.iter().zip(&chi).flat_map(|(h, c)| [c * h[0], c * h[1], c * h[2]]).collect();
+            let pre = JacobiSphere { chi: &chi };
+            let rep = ferrox_core::krylov::gmres(&op, &pre, &b, &mut x, &self.options.gmres)?;
+            gmres_iters += rep.iterations;
             iterations += 1;
-            let Some(ms) = self.saturation else {
-                for (k, &(i, _)) in soft.iter().enumerate() {
-                    self.m_soft[i] = sol.m[k];
-                }
-                break;
-            };
+            let Some(ms) = self.saturation else { break };
             // secant susceptibility from the interior field H_in = M / chi
-            let mut changed = 0.0f64;
-            let mut new_chi = chi.clone();
+            let mut changed = false;
             for k in 0..soft.len() {
-                let hin = ferrox_core::vec3::norm(sol.m[k]) / chi[k];
-                new_chi[k] = if hin * chi0[k] > ms { ms / hin } else { chi0[k] };
-                if let Some(mp) = &m_prev {
-                    let d = ferrox_core::vec3::norm(ferrox_core::vec3::sub(sol.m[k], mp[k]));
-                    changed = changed.max(d / ms);
-                } else {
-                    changed = f64::INFINITY;
+                let mk = [x[3 * k], x[3 * k + 1], x[3 * k + 2]];
+                let hin = ferrox_core::vec3::norm(mk) / chi[k];
+                let want = if hin * chi0[k] > ms { ms / hin } else { chi0[k] };
+                if (want - chi[k]).abs() > 1e-6 * chi[k] {
+                    changed = true;
                 }
+                chi[k] = want;
             }
-            let done = changed < 1e-6 || iterations >= 100;
-            if done {
-                if changed >= 1e-6 {
-                    return Err(FerroxError::NotConverged { solver: "saturation fixed point".into(), iterations, residual: changed, tolerance: 1e-6 });
-                }
-                for (k, &(i, _)) in soft.iter().enumerate() {
-                    self.m_soft[i] = sol.m[k];
-                }
+            if !changed {
                 break;
             }
-            m_prev = Some(sol.m.clone());
-            chi = new_chi;
+            if iterations >= 200 {
+                return Err(FerroxError::NotConverged { solver: "saturation fixed point".into(), iterations, residual: f64::NAN, tolerance: 1e-6 });
+            }
         }
-        self.last_iterations = report_iters;
+        for (k, &i) in soft.iter().enumerate() {
+            self.m_soft[i] = [x[3 * k], x[3 * k + 1], x[3 * k + 2]];
+            self.chi_secant[i] = chi[k];
+        }
+        self.last_iterations = gmres_iters;
         self.x_solved = p.x.clone();
         self.solves += 1;
         self.solve_seconds += t.elapsed().as_secs_f64();
