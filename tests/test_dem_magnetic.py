@@ -47,13 +47,16 @@ def test_saturated_spheres_attract_as_dipoles_of_the_saturation_moment():
     # in 5 T both spheres saturate (J_s = 1.5 T), along the field by symmetry, so the force
     # is the dipole pair's with m = V J_s / mu0
     Js, d = 1.5, 2.5 * R
-    sp = fx.Spheres([[0, 0, 0], [0, 0, d]], R, 7780.0, fixed_translation=True)
-    mag = fx.PowderMagnetics(applied_B=(0, 0, 5.0), chi=999.0, saturation=Js)
-    sim = fx.DEMSimulation(sp, fx.LinearSpringDashpot(800.0, 0.6, 0.5), gravity=(0, 0, 0), dt=1e-6, magnetics=mag)
-    sim.run(1)
     m = V * Js / MU0
-    assert sim.polarization[:, 2] == pytest.approx([Js, Js], rel=1e-6)
-    assert sim.forces[0, 2] == pytest.approx(3 * MU0 * m * m / (2 * math.pi * d**4), rel=1e-5)
+    # both the self-consistent secant iteration and the cap after a linear solve (the same
+    # here: the pair is symmetric and fully saturated)
+    for mode in ("secant", "clamp"):
+        sp = fx.Spheres([[0, 0, 0], [0, 0, d]], R, 7780.0, fixed_translation=True)
+        mag = fx.PowderMagnetics(applied_B=(0, 0, 5.0), chi=999.0, saturation=Js, saturation_mode=mode)
+        sim = fx.DEMSimulation(sp, fx.LinearSpringDashpot(800.0, 0.6, 0.5), gravity=(0, 0, 0), dt=1e-6, magnetics=mag)
+        sim.run(1)
+        assert sim.polarization[:, 2] == pytest.approx([Js, Js], rel=1e-6)
+        assert sim.forces[0, 2] == pytest.approx(3 * MU0 * m * m / (2 * math.pi * d**4), rel=1e-5)
     # in a weak field it stays linear
     lin = pair_force(999.0, d).forces[0, 2]
     sp2 = fx.Spheres([[0, 0, 0], [0, 0, d]], R, 7780.0, fixed_translation=True)

@@ -190,11 +190,13 @@ class PowderMagnetics:
     (0: every step); the forces are re-evaluated every step. ``forces=False`` with every
     position held evaluates torques only (no field gradients; 4x cheaper). ``saturation``:
     the soft particles' saturation polarization J_s [T] (None: linear in any field); with it
-    M = chi_s H_in, chi_s = min(chi, M_s / |H_in|), by fixed-point iteration."""
+    M = chi_s H_in, chi_s = min(chi, M_s / |H_in|), by fixed-point iteration
+    (``saturation_mode="secant"``), or one linear solve and |M| capped at M_s (``"clamp"``, a
+    limiter: robust where the fixed point does not settle, not self-consistent)."""
 
     def __init__(self, sources=(), applied_H=None, applied_B=None, chi=None, polarization=None,
                  gradient="analytic", gradient_delta=0.1, resolve_displacement=0.02, tolerance=1e-8,
-                 forces=True, saturation=None):
+                 forces=True, saturation=None, saturation_mode="secant"):
         from .magnetics import MU0, BoxConductor, CircularCoil, CuboidMagnet, RectangularCoil, SphereMagnet
         self.sources = list(sources)
         for i, src in enumerate(self.sources):
@@ -216,6 +218,9 @@ class PowderMagnetics:
         self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         self.forces = bool(forces)
         self.saturation = None if saturation is None else _scalar("saturation", saturation, lo=0.0, lo_open=True)
+        if saturation_mode not in ("secant", "clamp"):
+            raise ValueError(f"invalid saturation_mode = {saturation_mode!r}: expected 'secant' or 'clamp'")
+        self.saturation_mode = saturation_mode
 
     def _attach(self, sim, n):
         from .magnetics import MU0
@@ -237,7 +242,8 @@ class PowderMagnetics:
             m = np.ascontiguousarray(J / MU0)
         sim.set_magnetics(core, np.ascontiguousarray(chi), m, self.gradient, self.gradient_delta,
                           self.resolve_displacement, self.tolerance, self.forces,
-                          None if self.saturation is None else self.saturation / MU0)
+                          None if self.saturation is None else self.saturation / MU0,
+                          self.saturation_mode == "clamp")
 
 
 def _pair_table(contact, n_materials):

@@ -76,6 +76,7 @@ class MagnetizationSpec(_Strict):
     gradient_delta: float = Field(0.1, gt=0, lt=1, description="six-point offsets [radii]")
     resolve_displacement: float = Field(0.02, ge=0, description="re-solve soft M after this displacement [radii] (0: every step)")
     saturation: float | None = Field(None, gt=0, description="saturation polarization J_s of soft particles [T] (none: linear)")
+    saturation_mode: Literal["secant", "clamp"] = Field("secant", description="self-consistent secant iteration, or a cap on |J| after a linear solve")
 
     @model_validator(mode="after")
     def _strength(self):
@@ -269,7 +270,8 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
         if mag_spec.kind == "soft":
             pm = dem.PowderMagnetics(sources=_magnets(case), applied_B=case.applied_B, chi=mag_spec.chi,
                                      gradient=mag_spec.gradient, gradient_delta=mag_spec.gradient_delta,
-                                     resolve_displacement=mag_spec.resolve_displacement, saturation=mag_spec.saturation)
+                                     resolve_displacement=mag_spec.resolve_displacement, saturation=mag_spec.saturation,
+                                     saturation_mode=mag_spec.saturation_mode)
         else:
             pm = dem.PowderMagnetics(sources=_magnets(case), applied_B=case.applied_B,
                                      polarization=(mag_spec.polarization, 0.0, 0.0), gradient=mag_spec.gradient,

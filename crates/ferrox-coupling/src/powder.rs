@@ -55,6 +55,10 @@ pub struct PowderMagnetics {
     /// With it, M = chi_s H_in with the secant susceptibility chi_s = min(chi, M_s / |H_in|),
     /// found by fixed-point iteration over linear solves.
     pub saturation: Option<f64>,
+    /// With `saturation`: instead of the self-consistent secant iteration, one linear solve
+    /// with chi and then |M| capped at M_s per particle (a limiter, not self-consistent;
+    /// robust where the secant iteration does not settle).
+    pub saturation_clamp: bool,
     /// Evaluate forces even when no particle can move (they are reported); off, a powder
     /// with every position held gets torques only (no field gradients).
     pub forces: bool,
@@ -163,6 +167,7 @@ impl PowderMagnetics {
             options,
             forces: true,
             saturation: None,
+            saturation_clamp: false,
             m: vec![[0.0; 3]; n],
             h: vec![[0.0; 3]; n],
             solves: 0,
@@ -241,6 +246,17 @@ impl PowderMagnetics {
             gmres_iters += rep.iterations;
             iterations += 1;
             let Some(ms) = self.saturation else { break };
+            if self.saturation_clamp {
+                for k in 0..soft.len() {
+                    let n = (x[3 * k] * x[3 * k] + x[3 * k + 1] * x[3 * k + 1] + x[3 * k + 2] * x[3 * k + 2]).sqrt();
+                    if n > ms {
+                        for d in 0..3 {
+                            x[3 * k + d] *= ms / n;
+                        }
+                    }
+                }
+                break;
+            }
             // secant susceptibility from the interior field H_in = M / chi
             let mut changed = false;
             for k in 0..soft.len() {
@@ -250,12 +266,14 @@ impl PowderMagnetics {
                 if (want - chi[k]).abs() > 1e-6 * chi[k] {
                     changed = true;
                 }
-                chi[k] = want;
+                // geometric under-relaxation: the plain secant update oscillates between
+                // neighbours of a strongly coupled chain
+                chi[k] = (chi[k] * want).sqrt();
             }
             if !changed {
                 break;
             }
-            if iterations >= 200 {
+            if iterations >= 500 {
                 return Err(FerroxError::NotConverged { solver: "saturation fixed point".into(), iterations, residual: f64::NAN, tolerance: 1e-6 });
             }
         }

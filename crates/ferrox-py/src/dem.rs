@@ -87,7 +87,7 @@ impl DemSim {
     /// sources of `system`; gradient "analytic" or "six-point" (delta = `delta_fraction` of the
     /// radius); soft magnetizations re-solved when a particle moved `resolve_fraction` of its
     /// radius since the last solve.
-    #[pyo3(signature = (system, chi, m_body, gradient, delta_fraction, resolve_fraction, tolerance, forces=true, saturation=None))]
+    #[pyo3(signature = (system, chi, m_body, gradient, delta_fraction, resolve_fraction, tolerance, forces=true, saturation=None, saturation_clamp=false))]
     #[allow(clippy::too_many_arguments)]
     fn set_magnetics(
         &mut self,
@@ -100,6 +100,7 @@ impl DemSim {
         tolerance: f64,
         forces: bool,
         saturation: Option<f64>,
+        saturation_clamp: bool,
     ) -> PyResult<()> {
         let n = self.sim.particles.len();
         let chi = chi.as_array().to_vec();
@@ -142,6 +143,7 @@ impl DemSim {
             }
         }
         pm.saturation = saturation;
+        pm.saturation_clamp = saturation_clamp;
         self.magnetics = Some(pm);
         self.sim.invalidate_forces();
         Ok(())
