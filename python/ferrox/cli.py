@@ -109,22 +109,23 @@ def _cmd_cases(args) -> int:
     return 0
 
 
+def _case_command(sub, name, help_text, case_help, example, fn):
+    c = sub.add_parser(name, help=help_text)
+    c.add_argument("case", help=case_help)
+    c.add_argument("--out", help="run folder (default runs/<case name>)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"override a case value by dotted key, e.g. {example}")
+    c.set_defaults(fn=fn)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="ferrox", description="Mesh-free magnetic fluid and powder simulation.")
     p.add_argument("--version", action="version", version=f"ferrox {__version__}")
     sub = p.add_subparsers(dest="cmd", required=True)
-    f = sub.add_parser("field", help="solve a magnetostatic case file; write CSV, VTK and PNG")
-    f.add_argument("case", help="case file (TOML)")
-    f.add_argument("--out", help="run folder (default runs/<case name>)")
-    f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a case value by dotted key, e.g. blocks.0.chi=999")
-    f.set_defaults(fn=_cmd_field)
-    r = sub.add_parser("run", help="run a case file (field or powder) or a built-in case into a run folder")
-    r.add_argument("case", help="case file (TOML) or built-in case name (see `ferrox cases`)")
-    r.add_argument("--out", help="run folder (default runs/<case name>)")
-    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a case value by dotted key, e.g. run.steps=2000")
-    r.set_defaults(fn=_cmd_run)
+    _case_command(sub, "field", "solve a magnetostatic case file; write CSV, VTK and PNG", "case file (TOML)",
+                  "blocks.0.chi=999", _cmd_field)
+    _case_command(sub, "run", "run a case file (field or powder) or a built-in case into a run folder",
+                  "case file (TOML) or built-in case name (see `ferrox cases`)", "run.steps=2000", _cmd_run)
     d = sub.add_parser("demo", help="run the built-in demo case (thesis Sec. 2.2.3)")
     d.add_argument("--out", default="runs/demo")
     d.set_defaults(fn=_cmd_demo)
