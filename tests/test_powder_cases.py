@@ -76,3 +76,23 @@ def test_powder_case_errors_name_the_field(tmp_path):
     with pytest.raises(CaseError, match="particles.count"):
         load_case(ROOT / "cases" / "bonded_magnet.toml", ["particles.count=0"])
     assert main(["run", str(ROOT / "cases" / "steel_balls.toml"), "--set", "run.dt=-1", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_resume_continues_bit_for_bit(tmp_path):
+    from ferrox.powdercase import _Stopped, run_powder_case
+    overrides = ["particles.count=120", "container.radius=0.0025", "run.steps=600", "run.output_every=100",
+                 "run.checkpoint_every=200", "run.views_at=[0.0]"]
+    case = load_case(ROOT / "cases" / "steel_balls.toml", overrides)
+    run_powder_case(case, tmp_path / "whole", echo=lambda m: None)
+    with pytest.raises(_Stopped):
+        run_powder_case(case, tmp_path / "cut", echo=lambda m: None, stop_after=300)
+    assert (tmp_path / "cut" / "checkpoint.npz").exists()
+    assert main(["resume", str(tmp_path / "cut")]) == 0
+    assert not (tmp_path / "cut" / "checkpoint.npz").exists()
+    a = (tmp_path / "whole" / "series.csv").read_text()
+    b = (tmp_path / "cut" / "series.csv").read_text()
+    assert a == b
+    import meshio
+    pa = meshio.read(tmp_path / "whole" / "particles_0000600.vtu").points
+    pb = meshio.read(tmp_path / "cut" / "particles_0000600.vtu").points
+    assert np.array_equal(pa, pb)

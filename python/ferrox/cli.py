@@ -61,6 +61,30 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_resume(args) -> int:
+    from .config import CaseError, load_case
+
+    run = Path(args.run_dir)
+    try:
+        case = load_case(run / "case.resolved.toml")
+    except CaseError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if case.kind != "powder":
+        print(f"error: {run} is a '{case.kind}' run; only powder runs have checkpoints", file=sys.stderr)
+        return 2
+    from .powdercase import run_powder_case
+    try:
+        run_powder_case(case, run, resume=True)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except _core_solver_error() as e:
+        print(f"error: the run stopped: {e}", file=sys.stderr)
+        return 3
+    return 0
+
+
 def _core_solver_error():
     from . import SolverError
     return SolverError
@@ -126,6 +150,9 @@ def main(argv=None) -> int:
                   "blocks.0.chi=999", _cmd_field)
     _case_command(sub, "run", "run a case file (field or powder) or a built-in case into a run folder",
                   "case file (TOML) or built-in case name (see `ferrox cases`)", "run.steps=2000", _cmd_run)
+    rs = sub.add_parser("resume", help="continue an interrupted powder run from its checkpoint")
+    rs.add_argument("run_dir", help="the run folder (holds case.resolved.toml and checkpoint.npz)")
+    rs.set_defaults(fn=_cmd_resume)
     d = sub.add_parser("demo", help="run the built-in demo case (thesis Sec. 2.2.3)")
     d.add_argument("--out", default="runs/demo")
     d.set_defaults(fn=_cmd_demo)

@@ -7,9 +7,11 @@ runs in Rust (``ferrox._core.DemSim``) with the GIL released.
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -357,6 +359,30 @@ class DEMSimulation:
             self._sim.set_wall_velocity(part, np.zeros(3))
         raise SolverError(f"compression did not reach {until_force} N in {max_steps} steps "
                           f"(wall force {-float(self._sim.wall_forces()[part] @ nrm):.3e} N)")
+
+    # -- checkpoints
+    _SCALARS = {"time": float, "step": int, "rebuilds": int, "forces_valid": bool, "run_seconds": float}
+
+    def save_checkpoint(self, path, meta: dict | None = None) -> Path:
+        """Writes the dynamic state (motion, contact history, neighbour list, walls, magnetics)
+        and ``meta`` (JSON-able) to ``path`` (.npz), atomically. A simulation built the same way
+        and given this file by :meth:`load_checkpoint` continues bit for bit."""
+        from .io.atomic import atomic_path
+        st = self._sim.get_state()
+        st["meta_json"] = np.array(json.dumps(meta or {}))
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, **st)
+        return Path(path)
+
+    def load_checkpoint(self, path) -> dict:
+        """Restores a state written by :meth:`save_checkpoint`; returns its ``meta``."""
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: (self._SCALARS[k](z[k][()]) if k in self._SCALARS else np.ascontiguousarray(z[k]))
+                 for k in z.files if k != "meta_json"}
+            meta = json.loads(str(z["meta_json"][()]))
+        self._sim.set_state(d)
+        return meta
 
     # -- state
     @property

@@ -91,6 +91,7 @@ class RunSpec(_Strict):
     dt: float = Field(gt=0, description="[s]")
     steps: int = Field(ge=1)
     output_every: int = Field(500, ge=1, description="steps between series rows and VTK snapshots")
+    checkpoint_every: int = Field(1000, ge=1, description="steps between checkpoints (checkpoint.npz, for `ferrox resume`)")
     views_at: list[float] = Field(default_factory=list, description="times [s] of top/side PNG views (default: 4 evenly)")
     fix_positions: bool = Field(False, description="hold every position (rotation stays free), as in a compacted die")
     lid_at_magnet: bool = Field(True, description="a plane wall at the lowest magnet's lower face (balls stop there)")
@@ -223,10 +224,18 @@ def _clusters(x, r, tol=1.02):
     return out
 
 
-def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True):
+class _Stopped(Exception):
+    """Raised by the `stop_after` test hook after a checkpoint."""
+
+
+def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True, resume=False,
+                    stop_after: int | None = None):
+    """Runs a powder case into ``out``. With ``resume``, continues from ``out/checkpoint.npz``
+    (bit for bit the same as an uninterrupted run). ``stop_after`` (tests) stops the current
+    run after that many steps, once its checkpoint is written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    lines = []
+    lines = (out / "log.txt").read_text().splitlines() if resume and (out / "log.txt").exists() else []
     files = []
 
     def log(msg):
@@ -234,15 +243,27 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
         echo(msg)
         write_text(out / "log.txt", "\n".join(lines) + "\n")
 
-    write_text(out / "case.resolved.toml", tomli_w.dumps(case.model_dump(exclude_none=True, exclude={"base_dir"})))
-    log(f"ferrox powder case: {case.title or '(untitled)'}")
     p = case.particles
     r = p.diameter / 2
     t0 = time.perf_counter()
-    bed = prepare_bed(case, log)
     from .io.atomic import atomic_path
-    with atomic_path(out / "bed.npz", suffix=".npz") as tmp:
-        np.savez(tmp, positions=bed)
+    ck_path = out / "checkpoint.npz"
+    meta = None
+    if resume:
+        if not ck_path.exists() or not (out / "bed.npz").exists():
+            raise ValueError(f"invalid run folder {out}: no checkpoint.npz / bed.npz to resume from")
+        with np.load(out / "bed.npz") as z:
+            bed = z["positions"]
+        with np.load(ck_path) as z:
+            meta = json.loads(str(z["meta_json"][()]))
+        log(f"resuming at run {meta['friction_index']} step {meta['done']} from {ck_path.name}")
+    else:
+        write_text(out / "case.resolved.toml", tomli_w.dumps(case.model_dump(exclude_none=True, exclude={"base_dir"})))
+        log(f"ferrox powder case: {case.title or '(untitled)'}")
+        bed = prepare_bed(case, log)
+        with atomic_path(out / "bed.npz", suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, positions=bed)
     files.append(out / "bed.npz")
     bed_top = float(bed[:, 2].max() + r)
     if case.magnet_gap is not None and case.magnets:
@@ -257,9 +278,14 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
     rows = {k: [] for k in ("friction", "time_s", "kinetic_energy_J", "mean_z_m", "max_z_m", "mean_Jx_T", "mean_Jy_T",
                             "mean_Jz_T", "mean_My_T", "contacts")}
     summary = {"title": case.title, "particles": p.count, "bed_top_m": bed_top, "runs": []}
+    if meta is not None:
+        rows = meta["rows"]
+        summary["runs"] = meta["runs"]
     series_path = out / "series.csv"
     mag_spec = case.magnetization
-    for mu in frictions:
+    for fi, mu in enumerate(frictions):
+        if meta is not None and fi < meta["friction_index"]:
+            continue
         tag = f"mu{mu:g}" if case.sweep else ""
         walls = _container_walls(case.container, case.container.height)
         if case.run.lid_at_magnet and case.magnets:
@@ -287,6 +313,12 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
         pvd = []
         done = 0
         tr = time.perf_counter()
+        if meta is not None and fi == meta["friction_index"]:
+            sim.load_checkpoint(ck_path)
+            done = meta["done"]
+            pvd = [tuple(x) for x in meta["pvd"]]
+            meta = None
+        done0 = done
 
         def record():
             x = sim.positions
@@ -305,7 +337,8 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
                                              "J_T": J, "angular_velocity_rad_per_s": sim.angular_velocities})
             pvd.append((sim.time, name))
 
-        sim._sim.prime()  # forces and magnetizations at t = 0
+        sim._sim.prime()  # forces and magnetizations at t = 0 (a restored state is kept as it is)
+        since_ck = 0
         while done < steps:
             nxt = min([done + every] + [s for s in view_steps if s > done] + [steps])
             if done in view_steps:
@@ -314,11 +347,18 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
             if done % every == 0:
                 record()
             sim.run(nxt - done)
+            since_ck += nxt - done
             done = nxt
+            if done < steps and (since_ck >= case.run.checkpoint_every or (stop_after is not None and done - done0 >= stop_after)):
+                sim.save_checkpoint(ck_path, {"friction_index": fi, "done": done, "rows": rows, "pvd": pvd,
+                                              "runs": summary["runs"]})
+                since_ck = 0
+                if stop_after is not None and done - done0 >= stop_after:
+                    raise _Stopped(f"stopped after {done} steps (checkpoint written)")
             if progress:
                 el = time.perf_counter() - tr
                 echo(f"  [{tag or 'run'}] step {done}/{steps} t = {sim.time * 1e3:.3f} ms, "
-                     f"{el:.0f} s, ETA {el / done * (steps - done):.0f} s", )
+                     f"{el:.0f} s, ETA {el / max(done - done0, 1) * (steps - done):.0f} s", )
         record()
         if steps in view_steps:
             _views(out / f"top{('_' + tag) if tag else ''}_{done:07d}.png", out / f"side{('_' + tag) if tag else ''}_{done:07d}.png",
@@ -353,6 +393,8 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
         log(f"run {tag or ''}: {json.dumps(res)}")
         summary["runs"].append(res)
     files.append(series_path)
+    if ck_path.exists():
+        ck_path.unlink()  # the run is complete
     _series_plots(out, rows, frictions, mag_spec.kind)
     summary["wall_s"] = time.perf_counter() - t0
     write_text(out / "summary.json", json.dumps(summary, indent=2))

@@ -3,4 +3,4 @@
 
 pub mod powder;
 
-pub use powder::{GradientMethod, ParticleMagnet, PowderMagnetics};
+pub use powder::{GradientMethod, ParticleMagnet, PowderMagnetics, PowderState};

@@ -389,6 +389,51 @@ impl PowderMagnetics {
     }
 }
 
+/// What a restart of the magnetic side needs: the last solution it warm-starts from and where
+/// it was solved, the secant susceptibilities, the last fields, the counters.
+#[derive(Clone, Debug, Default)]
+pub struct PowderState {
+    pub m: Vec<Vec3>,
+    pub h: Vec<Vec3>,
+    pub m_soft: Vec<Vec3>,
+    pub x_solved: Vec<Vec3>,
+    pub chi_secant: Vec<f64>,
+    pub counters: [u64; 3],
+    pub seconds: [f64; 2],
+}
+
+impl PowderMagnetics {
+    pub fn state(&self) -> PowderState {
+        PowderState {
+            m: self.m.clone(),
+            h: self.h.clone(),
+            m_soft: self.m_soft.clone(),
+            x_solved: self.x_solved.clone(),
+            chi_secant: self.chi_secant.clone(),
+            counters: [self.solves, self.evaluations, self.last_iterations as u64],
+            seconds: [self.solve_seconds, self.force_seconds],
+        }
+    }
+
+    pub fn set_state(&mut self, s: &PowderState) -> Result<()> {
+        let n = self.kind.len();
+        if s.m.len() != n || s.h.len() != n || s.m_soft.len() != n || !(s.x_solved.is_empty() || s.x_solved.len() == n) || !(s.chi_secant.is_empty() || s.chi_secant.len() == n) {
+            return Err(FerroxError::invalid("checkpoint magnetics", s.m.len(), format!("{n} particles")));
+        }
+        self.m = s.m.clone();
+        self.h = s.h.clone();
+        self.m_soft = s.m_soft.clone();
+        self.x_solved = s.x_solved.clone();
+        self.chi_secant = s.chi_secant.clone();
+        self.solves = s.counters[0];
+        self.evaluations = s.counters[1];
+        self.last_iterations = s.counters[2] as usize;
+        self.solve_seconds = s.seconds[0];
+        self.force_seconds = s.seconds[1];
+        Ok(())
+    }
+}
+
 impl ExternalLoads for PowderMagnetics {
     fn apply(&mut self, p: &Particles, _time: f64, force: &mut [Vec3], torque: &mut [Vec3]) -> Result<()> {
         if self.kind.len() != p.len() {

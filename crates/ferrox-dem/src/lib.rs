@@ -12,5 +12,5 @@ pub mod walls;
 
 pub use contact::ContactModel;
 pub use particles::Particles;
-pub use sim::{ExternalLoads, Simulation};
+pub use sim::{DemState, ExternalLoads, Simulation};
 pub use walls::{Wall, WallShape};

@@ -46,6 +46,30 @@ struct Snapshot {
     forces_valid: bool,
 }
 
+/// The dynamic state of a run, everything a restart needs to continue bit for bit: motion,
+/// contact history, neighbour list, wall positions, last forces. The configuration (particles'
+/// sizes and masses, contact models, walls' shapes, dt) is rebuilt from the case.
+#[derive(Clone, Debug, Default)]
+pub struct DemState {
+    pub x: Vec<Vec3>,
+    pub v: Vec<Vec3>,
+    pub omega: Vec<Vec3>,
+    pub q: Vec<[f64; 4]>,
+    pub time: f64,
+    pub step: u64,
+    pub rebuilds: u64,
+    pub wall_points: Vec<Vec3>,
+    pub nl_start: Vec<u64>,
+    pub nl_j: Vec<u32>,
+    pub nl_shear: Vec<Vec3>,
+    pub x_build: Vec<Vec3>,
+    pub wall_shear: Vec<Vec3>,
+    pub wall_near: Vec<u64>,
+    pub force: Vec<Vec3>,
+    pub torque: Vec<Vec3>,
+    pub forces_valid: bool,
+}
+
 pub struct Simulation {
     pub particles: Particles,
     /// Pair table, `pair_models[a * n_materials + b]`, symmetric.
@@ -749,6 +773,101 @@ impl Simulation {
             }
         }
         (pairs, walls)
+    }
+
+    /// The dynamic state (for a checkpoint).
+    pub fn state(&self) -> DemState {
+        let p = &self.particles;
+        DemState {
+            x: p.x.clone(),
+            v: p.v.clone(),
+            omega: p.omega.clone(),
+            q: p.q.clone(),
+            time: self.time,
+            step: self.step,
+            rebuilds: self.rebuilds,
+            wall_points: self
+                .walls
+                .iter()
+                .map(|w| match &w.shape {
+                    WallShapeRef::Plane { point, .. } => *point,
+                    WallShapeRef::Cylinder { point, .. } => *point,
+                })
+                .collect(),
+            nl_start: self.nl_start.iter().map(|&v| v as u64).collect(),
+            nl_j: self.nl_j.clone(),
+            nl_shear: self.nl_shear.clone(),
+            x_build: self.x_build.clone(),
+            wall_shear: self.wall_shear.clone(),
+            wall_near: self.wall_near.clone(),
+            force: self.force.clone(),
+            torque: self.torque.clone(),
+            forces_valid: self.forces_valid,
+        }
+    }
+
+    /// Puts back a state taken by [`Self::state`] from a simulation built the same way.
+    pub fn set_state(&mut self, s: &DemState) -> Result<()> {
+        let n = self.particles.len();
+        let nw = self.walls.len();
+        let bad = |what: &str, got: usize, want: usize| FerroxError::invalid(format!("checkpoint {what}"), got, format!("{want} (this simulation's size)"));
+        for (what, got) in [("x", s.x.len()), ("v", s.v.len()), ("omega", s.omega.len()), ("q", s.q.len()), ("x_build", s.x_build.len()), ("force", s.force.len()), ("torque", s.torque.len()), ("wall_near", s.wall_near.len())] {
+            if got != n {
+                return Err(bad(what, got, n));
+            }
+        }
+        if s.nl_start.len() != n + 1 {
+            return Err(bad("nl_start", s.nl_start.len(), n + 1));
+        }
+        let ne = *s.nl_start.last().unwrap() as usize;
+        if s.nl_j.len() != ne || s.nl_shear.len() != ne || s.nl_j.iter().any(|&j| j as usize >= n) {
+            return Err(bad("nl_j", s.nl_j.len(), ne));
+        }
+        if s.wall_points.len() != nw || s.wall_shear.len() != n * nw {
+            return Err(bad("walls", s.wall_points.len(), nw));
+        }
+        let p = &mut self.particles;
+        p.x = s.x.clone();
+        p.v = s.v.clone();
+        p.omega = s.omega.clone();
+        p.q = s.q.clone();
+        self.time = s.time;
+        self.step = s.step;
+        self.rebuilds = s.rebuilds;
+        for (w, pt) in self.walls.iter_mut().zip(&s.wall_points) {
+            match &mut w.shape {
+                WallShapeRef::Plane { point, .. } => *point = *pt,
+                WallShapeRef::Cylinder { point, .. } => *point = *pt,
+            }
+        }
+        self.nl_start = s.nl_start.iter().map(|&v| v as usize).collect();
+        self.nl_j = s.nl_j.clone();
+        self.nl_shear = s.nl_shear.clone();
+        // incoming lists and pair slots, derived as in a rebuild
+        let mut in_start = vec![0usize; n + 1];
+        for &j in &self.nl_j {
+            in_start[j as usize + 1] += 1;
+        }
+        for k in 0..n {
+            in_start[k + 1] += in_start[k];
+        }
+        let mut fill = in_start.clone();
+        let mut in_e = vec![0u32; self.nl_j.len()];
+        for (e, &j) in self.nl_j.iter().enumerate() {
+            in_e[fill[j as usize]] = e as u32;
+            fill[j as usize] += 1;
+        }
+        self.in_start = in_start;
+        self.in_e = in_e;
+        self.e_force = vec![[0.0; 3]; ne];
+        self.e_torque = vec![[0.0; 3]; ne];
+        self.x_build = s.x_build.clone();
+        self.wall_shear = s.wall_shear.clone();
+        self.wall_near = s.wall_near.clone();
+        self.force = s.force.clone();
+        self.torque = s.torque.clone();
+        self.forces_valid = s.forces_valid;
+        Ok(())
     }
 
     /// Replaces positions (e.g. after building a bed elsewhere); contact history is cleared.

@@ -186,6 +186,97 @@ impl DemSim {
         r.map_err(to_py)
     }
 
+    /// The dynamic state as a dict of NumPy arrays (DEM and magnetics), for checkpoints.
+    fn get_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+        use pyo3::types::PyDict;
+        let st = self.sim.state();
+        let d = PyDict::new(py);
+        d.set_item("x", out3(py, st.x))?;
+        d.set_item("v", out3(py, st.v))?;
+        d.set_item("omega", out3(py, st.omega))?;
+        d.set_item("q", out_cols(py, st.q))?;
+        d.set_item("time", st.time)?;
+        d.set_item("step", st.step)?;
+        d.set_item("rebuilds", st.rebuilds)?;
+        d.set_item("wall_points", out3(py, st.wall_points))?;
+        d.set_item("nl_start", st.nl_start.into_pyarray(py))?;
+        d.set_item("nl_j", st.nl_j.into_pyarray(py))?;
+        d.set_item("nl_shear", out3(py, st.nl_shear))?;
+        d.set_item("x_build", out3(py, st.x_build))?;
+        d.set_item("wall_shear", out3(py, st.wall_shear))?;
+        d.set_item("wall_near", st.wall_near.into_pyarray(py))?;
+        d.set_item("force", out3(py, st.force))?;
+        d.set_item("torque", out3(py, st.torque))?;
+        d.set_item("forces_valid", st.forces_valid)?;
+        d.set_item("run_seconds", self.run_seconds)?;
+        if let Some(m) = &self.magnetics {
+            let ms = m.state();
+            d.set_item("mag_m", out3(py, ms.m))?;
+            d.set_item("mag_h", out3(py, ms.h))?;
+            d.set_item("mag_m_soft", out3(py, ms.m_soft))?;
+            d.set_item("mag_x_solved", out3(py, ms.x_solved))?;
+            d.set_item("mag_chi_secant", ms.chi_secant.into_pyarray(py))?;
+            d.set_item("mag_counters", ms.counters.to_vec().into_pyarray(py))?;
+            d.set_item("mag_seconds", ms.seconds.to_vec().into_pyarray(py))?;
+        }
+        Ok(d)
+    }
+
+    /// Puts back a state from [`Self::get_state`] into a simulation built the same way.
+    fn set_state(&mut self, d: &Bound<'_, pyo3::types::PyDict>) -> PyResult<()> {
+        let get = |k: &str| -> PyResult<Bound<'_, PyAny>> {
+            d.get_item(k)?.ok_or_else(|| PyValueError::new_err(format!("invalid checkpoint: no '{k}'")))
+        };
+        let v3 = |k: &str| -> PyResult<Vec<[f64; 3]>> {
+            let a: PyReadonlyArray2<f64> = get(k)?.extract()?;
+            rows3(k, &a)
+        };
+        let qa: PyReadonlyArray2<f64> = get("q")?.extract()?;
+        let qv = qa.as_array();
+        if qv.ncols() != 4 {
+            return Err(PyValueError::new_err("invalid checkpoint q: expected (n, 4)"));
+        }
+        let st = dem::DemState {
+            x: v3("x")?,
+            v: v3("v")?,
+            omega: v3("omega")?,
+            q: qv.rows().into_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect(),
+            time: get("time")?.extract()?,
+            step: get("step")?.extract()?,
+            rebuilds: get("rebuilds")?.extract()?,
+            wall_points: v3("wall_points")?,
+            nl_start: get("nl_start")?.extract::<PyReadonlyArray1<u64>>()?.as_array().to_vec(),
+            nl_j: get("nl_j")?.extract::<PyReadonlyArray1<u32>>()?.as_array().to_vec(),
+            nl_shear: v3("nl_shear")?,
+            x_build: v3("x_build")?,
+            wall_shear: v3("wall_shear")?,
+            wall_near: get("wall_near")?.extract::<PyReadonlyArray1<u64>>()?.as_array().to_vec(),
+            force: v3("force")?,
+            torque: v3("torque")?,
+            forces_valid: get("forces_valid")?.extract()?,
+        };
+        self.sim.set_state(&st).map_err(to_py)?;
+        self.run_seconds = get("run_seconds")?.extract()?;
+        if let Some(m) = self.magnetics.as_mut() {
+            let c = get("mag_counters")?.extract::<PyReadonlyArray1<u64>>()?.as_array().to_vec();
+            let sec = get("mag_seconds")?.extract::<PyReadonlyArray1<f64>>()?.as_array().to_vec();
+            if c.len() != 3 || sec.len() != 2 {
+                return Err(PyValueError::new_err("invalid checkpoint: magnetic counters"));
+            }
+            let ms = ferrox_coupling::PowderState {
+                m: v3("mag_m")?,
+                h: v3("mag_h")?,
+                m_soft: v3("mag_m_soft")?,
+                x_solved: v3("mag_x_solved")?,
+                chi_secant: get("mag_chi_secant")?.extract::<PyReadonlyArray1<f64>>()?.as_array().to_vec(),
+                counters: [c[0], c[1], c[2]],
+                seconds: [sec[0], sec[1]],
+            };
+            m.set_state(&ms).map_err(to_py)?;
+        }
+        Ok(())
+    }
+
     /// Forces and magnetic state at the current time, without a step.
     fn prime(&mut self) -> PyResult<()> {
         let r = match self.magnetics.as_mut() {
