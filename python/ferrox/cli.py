@@ -45,20 +45,15 @@ def _cmd_run(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path("runs") / Path(source).stem
-    try:
+
+    def go():
         if case.kind == "powder":
             from .powdercase import run_powder_case
             run_powder_case(case, out)
         else:
             from .fieldcase import run_field_case
             _print_files(run_field_case(case, out))
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except _core_solver_error() as e:
-        print(f"error: the run stopped: {e}", file=sys.stderr)
-        return 3
-    return 0
+    return _guarded(go)
 
 
 def _cmd_resume(args) -> int:
@@ -74,20 +69,22 @@ def _cmd_resume(args) -> int:
         print(f"error: {run} is a '{case.kind}' run; only powder runs have checkpoints", file=sys.stderr)
         return 2
     from .powdercase import run_powder_case
+    return _guarded(lambda: run_powder_case(case, run, resume=True))
+
+
+def _guarded(fn) -> int:
+    """Runs ``fn``; bad input exits 2, a run that stopped (unstable, not converged) exits 3,
+    each with its message."""
+    from . import SolverError
     try:
-        run_powder_case(case, run, resume=True)
+        fn()
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except _core_solver_error() as e:
+    except SolverError as e:
         print(f"error: the run stopped: {e}", file=sys.stderr)
         return 3
     return 0
-
-
-def _core_solver_error():
-    from . import SolverError
-    return SolverError
 
 
 def _print_files(run):
