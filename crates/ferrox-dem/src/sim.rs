@@ -28,24 +28,6 @@ pub trait ExternalLoads: Send {
     fn apply(&mut self, particles: &Particles, time: f64, force: &mut [Vec3], torque: &mut [Vec3]) -> Result<()>;
 }
 
-#[derive(Clone)]
-struct Snapshot {
-    particles: Particles,
-    walls: Vec<Wall>,
-    time: f64,
-    step: u64,
-    nl_start: Vec<usize>,
-    nl_j: Vec<u32>,
-    nl_shear: Vec<Vec3>,
-    in_start: Vec<usize>,
-    in_e: Vec<u32>,
-    x_build: Vec<Vec3>,
-    wall_shear: Vec<Vec3>,
-    force: Vec<Vec3>,
-    torque: Vec<Vec3>,
-    forces_valid: bool,
-}
-
 /// The dynamic state of a run, everything a restart needs to continue bit for bit: motion,
 /// contact history, neighbour list, wall positions, last forces. The configuration (particles'
 /// sizes and masses, contact models, walls' shapes, dt) is rebuilt from the case.
@@ -630,44 +612,6 @@ impl Simulation {
         Ok(())
     }
 
-    fn snapshot(&self) -> Snapshot {
-        Snapshot {
-            particles: self.particles.clone(),
-            walls: self.walls.clone(),
-            time: self.time,
-            step: self.step,
-            nl_start: self.nl_start.clone(),
-            nl_j: self.nl_j.clone(),
-            nl_shear: self.nl_shear.clone(),
-            in_start: self.in_start.clone(),
-            in_e: self.in_e.clone(),
-            x_build: self.x_build.clone(),
-            wall_shear: self.wall_shear.clone(),
-            force: self.force.clone(),
-            torque: self.torque.clone(),
-            forces_valid: self.forces_valid,
-        }
-    }
-
-    fn restore(&mut self, s: Snapshot) {
-        self.particles = s.particles;
-        self.walls = s.walls;
-        self.time = s.time;
-        self.step = s.step;
-        self.nl_start = s.nl_start;
-        self.nl_j = s.nl_j;
-        self.nl_shear = s.nl_shear;
-        self.in_start = s.in_start;
-        self.in_e = s.in_e;
-        self.e_force = vec![[0.0; 3]; self.nl_j.len()];
-        self.e_torque = vec![[0.0; 3]; self.nl_j.len()];
-        self.x_build = s.x_build;
-        self.wall_shear = s.wall_shear;
-        self.force = s.force;
-        self.torque = s.torque;
-        self.forces_valid = s.forces_valid;
-    }
-
     /// Advances `steps` steps. On instability (non-finite force, a particle jumping more than
     /// its radius in a step, or leaving `bounds`) the state is put back to the last good one
     /// (checked every `check_every` steps) and the error names the step and particle.
@@ -680,7 +624,7 @@ impl Simulation {
 
     fn run_steps(&mut self, steps: u64, check_every: u64, mut ext: Option<&mut dyn ExternalLoads>) -> Result<()> {
         let check_every = check_every.max(1);
-        let mut good = self.snapshot();
+        let mut good = self.state();
         for k in 0..steps {
             let r = self.step_once(&mut ext).and_then(|_| {
                 if (k + 1) % check_every == 0 || k + 1 == steps {
@@ -691,7 +635,7 @@ impl Simulation {
             });
             if let Err(e) = r {
                 let (gs, gt) = (good.step, good.time);
-                self.restore(good);
+                self.set_state(&good).expect("a state taken from this simulation fits it");
                 return Err(match e {
                     FerroxError::Numerical { context, detail } => FerroxError::Numerical {
                         context,
@@ -701,7 +645,7 @@ impl Simulation {
                 });
             }
             if (k + 1) % check_every == 0 {
-                good = self.snapshot();
+                good = self.state();
             }
         }
         Ok(())
