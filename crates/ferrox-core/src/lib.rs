@@ -7,6 +7,7 @@ pub mod error;
 pub mod krylov;
 pub mod lsq;
 pub mod quat;
+pub mod sparse;
 pub mod vec3;
 
 pub use error::{FerroxError, Result};

@@ -1,0 +1,280 @@
+//! Compressed sparse row matrices and a BiCGStab(l) solver for the meshfree fluid's pressure
+//! equation, whose least-squares Laplacian is not symmetric (thesis Sec. 2.1.4).
+//!
+//! BiCGStab(l) (Sleijpen & Fokkema, ETNA 1, 1993; l = 2 is Gutknecht's BiCGStab2, the
+//! thesis's ref. 47) is written here: the Rust sparse crates (faer, sprs) ship direct
+//! factorizations but no BiCGStab(l), and we need deterministic (thread-count independent)
+//! inner products for bit-for-bit restarts.
+
+use crate::error::{FerroxError, Result};
+use crate::krylov::KrylovReport;
+use rayon::prelude::*;
+
+/// A square sparse matrix in CSR form. Column indices within a row are in the order the
+/// assembler gave them (not necessarily sorted).
+#[derive(Debug, Clone, Default)]
+pub struct CsrMatrix {
+    pub n: usize,
+    pub row_ptr: Vec<usize>,
+    pub col: Vec<u32>,
+    pub val: Vec<f64>,
+}
+
+const CHUNK: usize = 2048;
+
+impl CsrMatrix {
+    pub fn nnz(&self) -> usize {
+        self.val.len()
+    }
+    /// y = A x (rows in parallel; each row summed in stored order, so deterministic).
+    pub fn matvec(&self, x: &[f64], y: &mut [f64]) {
+        assert_eq!(x.len(), self.n);
+        assert_eq!(y.len(), self.n);
+        y.par_chunks_mut(CHUNK).enumerate().for_each(|(c, ys)| {
+            let r0 = c * CHUNK;
+            for (k, yi) in ys.iter_mut().enumerate() {
+                let r = r0 + k;
+                let mut s = 0.0;
+                for p in self.row_ptr[r]..self.row_ptr[r + 1] {
+                    s += self.val[p] * x[self.col[p] as usize];
+                }
+                *yi = s;
+            }
+        });
+    }
+    pub fn diagonal(&self) -> Vec<f64> {
+        (0..self.n)
+            .map(|r| {
+                (self.row_ptr[r]..self.row_ptr[r + 1]).filter(|&p| self.col[p] as usize == r).map(|p| self.val[p]).sum()
+            })
+            .collect()
+    }
+}
+
+/// Inner product with a fixed reduction order (chunk partial sums, then a serial sum), so
+/// results do not depend on the thread count or on work stealing.
+pub fn det_dot(a: &[f64], b: &[f64]) -> f64 {
+    if a.len() <= CHUNK {
+        return a.iter().zip(b).map(|(p, q)| p * q).sum();
+    }
+    let parts: Vec<f64> =
+        a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)).map(|(x, y)| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>()).collect();
+    parts.iter().sum()
+}
+
+fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
+    y.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(ys, xs)| {
+        for (a, b) in ys.iter_mut().zip(xs) {
+            *a += alpha * b;
+        }
+    });
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct BicgstabOptions {
+    /// Relative residual ||b - A x|| / ||b|| at which to stop.
+    pub tolerance: f64,
+    /// Matrix-vector product budget.
+    pub max_iterations: usize,
+    /// The l of BiCGStab(l); 2 is BiCGStab2.
+    pub ell: usize,
+}
+
+impl Default for BicgstabOptions {
+    fn default() -> Self {
+        BicgstabOptions { tolerance: 1e-8, max_iterations: 4000, ell: 2 }
+    }
+}
+
+impl BicgstabOptions {
+    pub fn validate(&self) -> Result<()> {
+        if !(self.tolerance > 0.0 && self.tolerance < 1.0) {
+            return Err(FerroxError::invalid("tolerance", self.tolerance, "0 < tolerance < 1"));
+        }
+        if self.max_iterations < 1 {
+            return Err(FerroxError::invalid("max_iterations", self.max_iterations, ">= 1"));
+        }
+        if !(1..=8).contains(&self.ell) {
+            return Err(FerroxError::invalid("ell", self.ell, "1 <= ell <= 8"));
+        }
+        Ok(())
+    }
+}
+
+/// Solves A x = b by BiCGStab(l) with Jacobi (diagonal) right preconditioning, starting from
+/// the `x` passed in (warm start). `iterations` in the report counts matrix-vector products.
+pub fn bicgstab_l(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions) -> Result<KrylovReport> {
+    opts.validate()?;
+    let n = a.n;
+    let l = opts.ell;
+    let diag = a.diagonal();
+    if let Some(r) = diag.iter().position(|d| !(d.is_finite() && *d != 0.0)) {
+        return Err(FerroxError::Numerical { context: "BiCGStab(l) Jacobi preconditioner".into(), detail: format!("row {r} has diagonal {}", diag[r]) });
+    }
+    let dinv: Vec<f64> = diag.iter().map(|d| 1.0 / d).collect();
+    let bnorm = det_dot(b, b).sqrt();
+    if bnorm == 0.0 {
+        x.iter_mut().for_each(|v| *v = 0.0);
+        return Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] });
+    }
+    // operator A M^-1 applied to v into out (tmp is scratch)
+    let mut tmp = vec![0.0; n];
+    let apply = |v: &[f64], out: &mut [f64], tmp: &mut Vec<f64>| {
+        tmp.par_iter_mut().zip(v.par_iter()).zip(dinv.par_iter()).for_each(|((t, v), d)| *t = v * d);
+        a.matvec(tmp, out);
+    };
+    let mut r: Vec<Vec<f64>> = vec![vec![0.0; n]; l + 1];
+    let mut u: Vec<Vec<f64>> = vec![vec![0.0; n]; l + 1];
+    a.matvec(x, &mut r[0]);
+    r[0].par_iter_mut().zip(b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+    let rt = r[0].clone();
+    let mut y = vec![0.0; n]; // correction in preconditioned space: x = x0 + M^-1 y
+    let (mut rho0, mut alpha, mut omega) = (1.0f64, 0.0f64, 1.0f64);
+    let mut history = Vec::new();
+    let mut rel = det_dot(&r[0], &r[0]).sqrt() / bnorm;
+    let mut its = 0usize;
+    let mut tau = vec![vec![0.0f64; l + 1]; l + 1];
+    let mut sigma = vec![0.0f64; l + 1];
+    let (mut g, mut g1, mut g2) = (vec![0.0f64; l + 1], vec![0.0f64; l + 1], vec![0.0f64; l + 1]);
+    while rel > opts.tolerance && its < opts.max_iterations {
+        rho0 *= -omega;
+        // BiCG part
+        for j in 0..l {
+            let rho1 = det_dot(&rt, &r[j]);
+            if rho1 == 0.0 || !rho1.is_finite() {
+                return Err(breakdown(its, rel, opts));
+            }
+            let beta = alpha * rho1 / rho0;
+            rho0 = rho1;
+            for i in 0..=j {
+                let (ui, ri) = (&mut u[i], &r[i]);
+                ui.par_iter_mut().zip(ri.par_iter()).for_each(|(uv, rv)| *uv = rv - beta * *uv);
+            }
+            let (lo, hi) = u.split_at_mut(j + 1);
+            apply(&lo[j], &mut hi[0], &mut tmp);
+            its += 1;
+            let gamma = det_dot(&rt, &u[j + 1]);
+            if gamma == 0.0 || !gamma.is_finite() {
+                return Err(breakdown(its, rel, opts));
+            }
+            alpha = rho0 / gamma;
+            for i in 0..=j {
+                let ui1 = &u[i + 1];
+                axpy(-alpha, ui1, &mut r[i]);
+            }
+            let (lo, hi) = r.split_at_mut(j + 1);
+            apply(&lo[j], &mut hi[0], &mut tmp);
+            its += 1;
+            axpy(alpha, &u[0], &mut y);
+        }
+        // minimal-residual part (modified Gram-Schmidt)
+        for j in 1..=l {
+            for i in 1..j {
+                tau[i][j] = det_dot(&r[j], &r[i]) / sigma[i];
+                let (lo, hi) = r.split_at_mut(j);
+                axpy(-tau[i][j], &lo[i], &mut hi[0]);
+            }
+            sigma[j] = det_dot(&r[j], &r[j]);
+            if sigma[j] == 0.0 || !sigma[j].is_finite() {
+                return Err(breakdown(its, rel, opts));
+            }
+            g1[j] = det_dot(&r[0], &r[j]) / sigma[j];
+        }
+        g[l] = g1[l];
+        omega = g[l];
+        for j in (1..l).rev() {
+            g[j] = g1[j] - ((j + 1)..=l).map(|i| tau[j][i] * g[i]).sum::<f64>();
+        }
+        for j in 1..l {
+            g2[j] = g[j + 1] + ((j + 1)..l).map(|i| tau[j][i] * g[i + 1]).sum::<f64>();
+        }
+        axpy(g[1], &r[0].clone(), &mut y);
+        {
+            let rl = r[l].clone();
+            axpy(-g1[l], &rl, &mut r[0]);
+            let ul = u[l].clone();
+            axpy(-g[l], &ul, &mut u[0]);
+        }
+        for j in 1..l {
+            let uj = u[j].clone();
+            axpy(-g[j], &uj, &mut u[0]);
+            axpy(g2[j], &r[j], &mut y);
+            let rj = r[j].clone();
+            axpy(-g1[j], &rj, &mut r[0]);
+        }
+        rel = det_dot(&r[0], &r[0]).sqrt() / bnorm;
+        if !rel.is_finite() {
+            return Err(FerroxError::Numerical { context: "BiCGStab(l)".into(), detail: "non-finite residual".into() });
+        }
+        history.push(rel);
+    }
+    // x = x0 + M^-1 y; report the true residual
+    x.par_iter_mut().zip(y.par_iter()).zip(dinv.par_iter()).for_each(|((xi, yi), d)| *xi += yi * d);
+    a.matvec(x, &mut tmp);
+    let res: Vec<f64> = b.iter().zip(&tmp).map(|(p, q)| p - q).collect();
+    let true_rel = det_dot(&res, &res).sqrt() / bnorm;
+    if rel > opts.tolerance {
+        return Err(FerroxError::NotConverged { solver: format!("BiCGStab({l})"), iterations: its, residual: true_rel, tolerance: opts.tolerance });
+    }
+    Ok(KrylovReport { iterations: its, relative_residual: true_rel, history })
+}
+
+fn breakdown(its: usize, rel: f64, opts: &BicgstabOptions) -> FerroxError {
+    FerroxError::NotConverged { solver: format!("BiCGStab({}) (breakdown)", opts.ell), iterations: its, residual: rel, tolerance: opts.tolerance }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_system(n: usize, seed: u64) -> (CsrMatrix, Vec<f64>) {
+        // a non-symmetric sparse matrix with a 3-D Laplacian-like pattern plus skew terms
+        let mut s = seed;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+        };
+        let mut m = CsrMatrix { n, row_ptr: vec![0], ..Default::default() };
+        for r in 0..n {
+            let mut off = 0.0;
+            for d in [1usize, 7, 49] {
+                for c in [r.wrapping_sub(d), r + d] {
+                    if c < n {
+                        let v = -1.0 + 0.6 * rnd();
+                        off += v.abs();
+                        m.col.push(c as u32);
+                        m.val.push(v);
+                    }
+                }
+            }
+            m.col.push(r as u32);
+            m.val.push(off * (1.0 + 0.05 * rnd().abs()));
+            m.row_ptr.push(m.col.len());
+        }
+        let b = (0..n).map(|_| rnd()).collect();
+        (m, b)
+    }
+
+    #[test]
+    fn bicgstab2_solves_a_nonsymmetric_system() {
+        for ell in [1, 2, 4] {
+            let (a, b) = random_system(3000, 7);
+            let mut x = vec![0.0; a.n];
+            let rep = bicgstab_l(&a, &b, &mut x, &BicgstabOptions { tolerance: 1e-10, max_iterations: 5000, ell }).unwrap();
+            let mut ax = vec![0.0; a.n];
+            a.matvec(&x, &mut ax);
+            let err = ax.iter().zip(&b).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt() / b.iter().map(|v| v * v).sum::<f64>().sqrt();
+            assert!(err < 1e-10 * 1.01, "ell {ell}: residual {err}");
+            assert!((rep.relative_residual - err).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn warm_start_at_the_solution_takes_no_iterations() {
+        let (a, b) = random_system(500, 3);
+        let mut x = vec![0.0; a.n];
+        bicgstab_l(&a, &b, &mut x, &BicgstabOptions { tolerance: 1e-12, ..Default::default() }).unwrap();
+        let rep = bicgstab_l(&a, &b, &mut x, &BicgstabOptions { tolerance: 1e-10, ..Default::default() }).unwrap();
+        assert_eq!(rep.iterations, 0);
+    }
+}

@@ -1,0 +1,11 @@
+//! The weighted-least-squares meshfree (WLSM) incompressible free-surface fluid of ferrox
+//! (thesis Sec. 2.1): particles carry velocity and pressure, derivatives come from local
+//! weighted quadratic fits, pressure from a semi-implicit projection with surface tension on
+//! the free surface.
+
+pub mod sim;
+pub mod stencil;
+pub mod surface;
+
+pub use sim::{BodyForce, FluidParams, FluidSim, FluidState, StepReport, TimeStep, FLUID, WALL};
+pub use stencil::{lattice_number_density, weight, StencilStats, Stencils};

@@ -1,0 +1,719 @@
+//! The projection step (thesis eqs. 2.3-2.6, with the digest's errata) and the time loop.
+//!
+//! One step, all at the particles' current positions:
+//! 1. stencils, number density, free surface, curvature;
+//! 2. predictor u* = u + dt (nu lap u + g + f / rho) (explicit viscosity, gravity, body force);
+//! 3. pressure Poisson lap P = (rho / dt) div u* (corrected 2.5) at interior fluid particles,
+//!    P = gamma kappa at free-surface particles (2.31), and at wall particles the generalized
+//!    wall condition of Adami, Hu & Adams (J. Comput. Phys. 231, 2012):
+//!    P_w = sum_f w_wf [P_f + (rho g + f_f) . (x_w - x_f)] / sum_f w_wf over fluid neighbours
+//!    within `WALL_PRESSURE_RADIUS`,
+//!    which imposes dP/dn = (rho g + f) . n for a wall at rest and makes hydrostatics exact;
+//!    all of it one sparse non-symmetric system solved by BiCGStab(2) with Jacobi
+//!    preconditioning, warm-started from the last pressure;
+//! 4. correction u = u* - (dt / rho) grad P (corrected 2.6); move x += dt u;
+//! 5. optional particle shifting (Lind et al., J. Comput. Phys. 231, 2012): dr = -D grad C with
+//!    C = n / n0 and D = A * spacing * max|u| * dt, normal part removed at the free surface,
+//!    capped at 0.1 spacing; off unless `shifting > 0`.
+//!
+//! Walls are fixed particles (several layers, so fluid near a wall has a full neighbourhood);
+//! their velocity is zero in every operator (no slip at the wall particles).
+
+use crate::stencil::{lattice_number_density, weight, StencilStats, Stencils};
+use crate::surface;
+use ferrox_core::sparse::{bicgstab_l, BicgstabOptions, CsrMatrix};
+use ferrox_core::vec3::{dot, norm, sub, Vec3};
+use ferrox_core::{FerroxError, Result};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// The closest a fluid particle may come to a wall's surface, in spacings (see the wall guard).
+pub const WALL_GUARD: f64 = 0.25;
+
+/// Radius of the fluid neighbourhood averaged into a wall particle's pressure, in spacings:
+/// short, so that a wall's pressure is that of the fluid right over it (with the full
+/// influence radius, the floor under a surge front took the pressure of the deep fluid behind
+/// it and drove the front forward).
+pub const WALL_PRESSURE_RADIUS: f64 = 2.1;
+
+pub const FLUID: u8 = 0;
+pub const WALL: u8 = 1;
+
+#[derive(Debug, Clone, Copy)]
+pub enum TimeStep {
+    Fixed(f64),
+    /// dt = min(cfl h / max|u|, viscous h^2 / nu, capillary sqrt(rho h^3 / (2 pi gamma)), max).
+    Adaptive { cfl: f64, viscous: f64, capillary: f64, max: f64 },
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct FluidParams {
+    /// [kg/m^3]
+    pub density: f64,
+    /// Dynamic viscosity [Pa s].
+    pub viscosity: f64,
+    /// [N/m]
+    pub surface_tension: f64,
+    /// [m/s^2]
+    pub gravity: Vec3,
+    /// Initial particle spacing [m].
+    pub spacing: f64,
+    /// Influence radius R / spacing.
+    pub radius_factor: f64,
+    /// Number-density ratio below which a particle is tested for the free surface.
+    pub surface_threshold: f64,
+    pub timestep: TimeStep,
+    pub pressure: BicgstabOptions,
+    /// Shifting coefficient A (0 = off).
+    pub shifting: f64,
+    /// A fluid particle outside this box stops the run [m].
+    pub bounds: (Vec3, Vec3),
+}
+
+impl FluidParams {
+    pub fn validate(&self) -> Result<()> {
+        let pos = |name: &str, v: f64| -> Result<()> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(FerroxError::invalid(name, v, "a finite number > 0"))
+            }
+        };
+        pos("density", self.density)?;
+        pos("spacing", self.spacing)?;
+        if !(self.viscosity.is_finite() && self.viscosity >= 0.0) {
+            return Err(FerroxError::invalid("viscosity", self.viscosity, "a finite number >= 0 [Pa s]"));
+        }
+        if !(self.surface_tension.is_finite() && self.surface_tension >= 0.0) {
+            return Err(FerroxError::invalid("surface_tension", self.surface_tension, "a finite number >= 0 [N/m]"));
+        }
+        ferrox_core::error::check_finite3("gravity", self.gravity)?;
+        if !(self.radius_factor >= 2.0 && self.radius_factor <= 5.0) {
+            return Err(FerroxError::invalid("radius_factor", self.radius_factor, "2 <= R / spacing <= 5 (a quadratic fit needs about 2.1 or more)"));
+        }
+        if !(self.surface_threshold > 0.5 && self.surface_threshold < 1.0) {
+            return Err(FerroxError::invalid("surface_threshold", self.surface_threshold, "0.5 < beta < 1"));
+        }
+        match self.timestep {
+            TimeStep::Fixed(dt) => pos("dt", dt)?,
+            TimeStep::Adaptive { cfl, viscous, capillary, max } => {
+                pos("cfl", cfl)?;
+                pos("viscous", viscous)?;
+                pos("capillary", capillary)?;
+                pos("dt_max", max)?;
+                if cfl > 1.0 {
+                    return Err(FerroxError::invalid("cfl", cfl, "0 < cfl <= 1"));
+                }
+            }
+        }
+        self.pressure.validate()?;
+        if !(self.shifting.is_finite() && self.shifting >= 0.0 && self.shifting <= 10.0) {
+            return Err(FerroxError::invalid("shifting", self.shifting, "0 <= A <= 10 (0 = off)"));
+        }
+        for d in 0..3 {
+            if !(self.bounds.0[d] < self.bounds.1[d]) {
+                return Err(FerroxError::invalid("bounds", format!("{:?}", self.bounds), "lo < hi in every axis [m]"));
+            }
+        }
+        Ok(())
+    }
+    pub fn radius(&self) -> f64 {
+        self.radius_factor * self.spacing
+    }
+}
+
+/// A force density on the fluid [N/m^3] (e.g. magnetic), evaluated once per step.
+pub trait BodyForce: Send {
+    fn force_density(&mut self, x: &[Vec3], kind: &[u8], time: f64, out: &mut [Vec3]) -> Result<()>;
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StepReport {
+    pub dt: f64,
+    /// The explicit limits at this step (CFL, viscous, capillary) [s].
+    pub dt_limit: f64,
+    pub pressure_iterations: usize,
+    pub pressure_residual: f64,
+    pub surface: usize,
+    pub curvature_fallback: usize,
+    pub active_walls: usize,
+    /// Fluid particles put back from a wall this step.
+    pub wall_guard: usize,
+    pub stencil: StencilStats,
+    pub max_speed: f64,
+    pub t_stencil: f64,
+    pub t_surface: f64,
+    pub t_assembly: f64,
+    pub t_solve: f64,
+    pub t_update: f64,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct FluidState {
+    pub x: Vec<Vec3>,
+    pub u: Vec<Vec3>,
+    pub p: Vec<f64>,
+    pub time: f64,
+    pub step: u64,
+}
+
+pub struct FluidSim {
+    pub params: FluidParams,
+    pub kind: Vec<u8>,
+    /// Unit normal of each wall particle's wall, pointing into the fluid domain (zero for
+    /// fluid particles).
+    pub wall_normal: Vec<Vec3>,
+    pub x: Vec<Vec3>,
+    pub u: Vec<Vec3>,
+    pub p: Vec<f64>,
+    pub time: f64,
+    pub step: u64,
+    pub n0: f64,
+    pub surface: Vec<bool>,
+    pub curvature: Vec<f64>,
+    pub body_force: Vec<Vec3>,
+    pub number_density: Vec<f64>,
+    pub last: StepReport,
+    /// Accumulated time split [s]: stencils, surface, assembly, solve, update.
+    pub totals: [f64; 5],
+    pub total_pressure_iterations: u64,
+}
+
+impl FluidSim {
+    pub fn new(params: FluidParams, x: Vec<Vec3>, u: Vec<Vec3>, kind: Vec<u8>, wall_normal: Vec<Vec3>) -> Result<FluidSim> {
+        params.validate()?;
+        let n = x.len();
+        if u.len() != n || kind.len() != n {
+            return Err(FerroxError::invalid("velocities/kinds", format!("{} / {}", u.len(), kind.len()), format!("{n} rows, one per particle")));
+        }
+        if wall_normal.len() != n {
+            return Err(FerroxError::invalid("wall_normals", format!("{} rows", wall_normal.len()), format!("{n} rows, one per particle")));
+        }
+        for (i, nv) in wall_normal.iter().enumerate() {
+            let l = norm(*nv);
+            if kind[i] == WALL && !((l - 1.0).abs() < 1e-6) {
+                return Err(FerroxError::invalid("wall_normals", format!("row {i} = {nv:?}"), "a unit vector pointing into the fluid domain for every wall particle"));
+            }
+        }
+        if let Some(k) = kind.iter().find(|&&k| k != FLUID && k != WALL) {
+            return Err(FerroxError::invalid("kind", k, "0 (fluid) or 1 (wall)"));
+        }
+        if !kind.iter().any(|&k| k == FLUID) {
+            return Err(FerroxError::invalid("particles", "no fluid particle", "at least one fluid particle"));
+        }
+        for (i, p) in x.iter().enumerate() {
+            if !p.iter().all(|v| v.is_finite()) {
+                return Err(FerroxError::invalid("positions", format!("row {i} = {p:?}"), "finite numbers [m]"));
+            }
+            if kind[i] == FLUID && (0..3).any(|d| p[d] < params.bounds.0[d] || p[d] > params.bounds.1[d]) {
+                return Err(FerroxError::invalid("positions", format!("fluid row {i} = {p:?}"), "inside bounds"));
+            }
+        }
+        if let Some(i) = u.iter().position(|v| !v.iter().all(|c| c.is_finite())) {
+            return Err(FerroxError::invalid("velocities", format!("row {i}"), "finite numbers [m/s]"));
+        }
+        let n0 = lattice_number_density(params.spacing, params.radius());
+        Ok(FluidSim {
+            params,
+            kind,
+            wall_normal,
+            u: u.into_iter().collect(),
+            p: vec![0.0; n],
+            x,
+            time: 0.0,
+            step: 0,
+            n0,
+            surface: vec![false; n],
+            curvature: vec![0.0; n],
+            body_force: vec![[0.0; 3]; n],
+            number_density: vec![0.0; n],
+            last: StepReport::default(),
+            totals: [0.0; 5],
+            total_pressure_iterations: 0,
+        })
+    }
+
+    pub fn n_fluid(&self) -> usize {
+        self.kind.iter().filter(|&&k| k == FLUID).count()
+    }
+
+    pub fn state(&self) -> FluidState {
+        FluidState { x: self.x.clone(), u: self.u.clone(), p: self.p.clone(), time: self.time, step: self.step }
+    }
+
+    pub fn set_state(&mut self, s: FluidState) -> Result<()> {
+        let n = self.x.len();
+        if s.x.len() != n || s.u.len() != n || s.p.len() != n {
+            return Err(FerroxError::invalid("state", format!("{} rows", s.x.len()), format!("{n} rows")));
+        }
+        self.x = s.x;
+        self.u = s.u;
+        self.p = s.p;
+        self.time = s.time;
+        self.step = s.step;
+        Ok(())
+    }
+
+    fn limits(&self, max_speed: f64) -> (f64, f64) {
+        let h = self.params.spacing;
+        let rho = self.params.density;
+        let nu = self.params.viscosity / rho;
+        let (cfl, vis, cap, dmax) = match self.params.timestep {
+            TimeStep::Fixed(_) => (0.2, 0.125, 0.5, f64::INFINITY),
+            TimeStep::Adaptive { cfl, viscous, capillary, max } => (cfl, viscous, capillary, max),
+        };
+        let mut lim = f64::INFINITY;
+        if max_speed > 0.0 {
+            lim = lim.min(cfl * h / max_speed);
+        }
+        if nu > 0.0 {
+            lim = lim.min(vis * h * h / nu);
+        }
+        if self.params.surface_tension > 0.0 {
+            lim = lim.min(cap * (rho * h * h * h / (2.0 * std::f64::consts::PI * self.params.surface_tension)).sqrt());
+        }
+        let dt = match self.params.timestep {
+            TimeStep::Fixed(dt) => dt,
+            TimeStep::Adaptive { .. } => lim.min(dmax),
+        };
+        (dt, lim)
+    }
+
+    /// One projection step.
+    pub fn advance(&mut self, ext: Option<&mut dyn BodyForce>) -> Result<()> {
+        let n = self.x.len();
+        let prm = self.params;
+        let rho = prm.density;
+        let nu = prm.viscosity / rho;
+        let g = prm.gravity;
+        let max_speed = self.u.iter().zip(&self.kind).filter(|(_, &k)| k == FLUID).map(|(v, _)| norm(*v)).fold(0.0, f64::max);
+        let (dt, lim) = self.limits(max_speed);
+        if !(dt > 1e-14) {
+            return Err(FerroxError::Numerical { context: format!("fluid step {}", self.step), detail: format!("time step collapsed to {dt:.3e} s (max speed {max_speed:.3e} m/s)") });
+        }
+        let mut rep = StepReport { dt, dt_limit: lim, max_speed, ..Default::default() };
+
+        let t0 = Instant::now();
+        let fluid: Vec<bool> = self.kind.iter().map(|&k| k == FLUID).collect();
+        let (st, sstats) = Stencils::build(&self.x, &fluid, prm.radius(), prm.spacing);
+        rep.stencil = sstats;
+        let t1 = Instant::now();
+        let info = surface::detect(&self.x, &fluid, &st, self.n0, prm.surface_threshold, prm.spacing);
+        let (kappa, kfail) = if prm.surface_tension > 0.0 { surface::curvature(&self.x, &info, &st, prm.spacing) } else { (vec![0.0; n], 0) };
+        // interior particles without a Laplacian cannot carry the Poisson equation: treat them
+        // as surface (they are where the neighbourhood is poor anyway)
+        let dirichlet: Vec<bool> = (0..n).map(|i| fluid[i] && (info.surface[i] || st.order[i] < 2)).collect();
+        rep.surface = dirichlet.iter().filter(|&&s| s).count();
+        rep.curvature_fallback = kfail;
+        if let Some(e) = ext {
+            self.body_force.iter_mut().for_each(|f| *f = [0.0; 3]);
+            e.force_density(&self.x, &self.kind, self.time, &mut self.body_force)?;
+        }
+        let t2 = Instant::now();
+
+        // predictor: acceleration a = nu lap u + g + f / rho (wall velocities zero: no slip)
+        let mut acc = vec![[0.0; 3]; n];
+        {
+            let u = &self.u;
+            let bf = &self.body_force;
+            acc.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, a)| {
+                if !fluid[i] {
+                    return;
+                }
+                let lap = if nu > 0.0 { st.vector_laplacian(i, u) } else { [0.0; 3] };
+                for c in 0..3 {
+                    a[c] = nu * lap[c] + g[c] + bf[i][c] / rho;
+                }
+            });
+        }
+        // The wall's answer to the acceleration is the Neumann condition in the wall rows, so
+        // in div(a) the walls carry the fluid's acceleration (Shepard average of their fluid
+        // neighbours) and add no source of their own; the walls' zero velocity stays in
+        // div(u^n), which is what sees fluid pushing into a wall. div u* = div u^n + dt div a.
+        // (Zero wall values in div(a) would contradict the wall rows: a fluid at rest would
+        // not be hydrostatic.)
+        let acc_ext: Vec<Vec3> = (0..n)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                if fluid[i] {
+                    return acc[i];
+                }
+                let (mut s, mut ws) = ([0.0; 3], 0.0);
+                for k in st.range(i) {
+                    let j = st.nbr[k] as usize;
+                    if fluid[j] {
+                        for c in 0..3 {
+                            s[c] += st.w[k] * acc[j][c];
+                        }
+                        ws += st.w[k];
+                    }
+                }
+                if ws > 0.0 {
+                    [s[0] / ws, s[1] / ws, s[2] / ws]
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .collect();
+        // Wall velocities seen by div(u^n): the fluid's velocity extrapolated to the wall
+        // particle (Shepard average) with its normal component replaced by the wall's (zero).
+        // Only the normal approach of fluid to a wall is compression; zero wall velocity in
+        // every direction would read fluid sliding past the end of a wall (a surge front on a
+        // floor) as compression and lift it off.
+        let u_div: Vec<Vec3> = (0..n)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                if fluid[i] {
+                    return self.u[i];
+                }
+                let (mut s, mut ws) = ([0.0; 3], 0.0);
+                for k in st.range(i) {
+                    let j = st.nbr[k] as usize;
+                    if fluid[j] {
+                        for c in 0..3 {
+                            s[c] += st.w[k] * self.u[j][c];
+                        }
+                        ws += st.w[k];
+                    }
+                }
+                if ws == 0.0 {
+                    return [0.0; 3];
+                }
+                let ut = [s[0] / ws, s[1] / ws, s[2] / ws];
+                let nw = self.wall_normal[i];
+                let un = dot(ut, nw);
+                [ut[0] - un * nw[0], ut[1] - un * nw[1], ut[2] - un * nw[2]]
+            })
+            .collect();
+        let ustar: Vec<Vec3> = (0..n)
+            .map(|i| if fluid[i] { [self.u[i][0] + dt * acc[i][0], self.u[i][1] + dt * acc[i][1], self.u[i][2] + dt * acc[i][2]] } else { [0.0; 3] })
+            .collect();
+
+        // unknowns: interior fluid, then active walls
+        let mut idx = vec![u32::MAX; n];
+        let mut unknowns: Vec<usize> = Vec::new();
+        for i in 0..n {
+            let active = if fluid[i] { !dirichlet[i] } else { st.range(i).any(|k| fluid[st.nbr[k] as usize]) };
+            if active {
+                idx[i] = unknowns.len() as u32;
+                unknowns.push(i);
+            }
+        }
+        let wall_radius = WALL_PRESSURE_RADIUS * prm.spacing;
+        rep.active_walls = unknowns.iter().filter(|&&i| !fluid[i]).count();
+        let mut pfix = vec![0.0; n];
+        for i in 0..n {
+            if dirichlet[i] {
+                pfix[i] = prm.surface_tension * kappa[i];
+            }
+        }
+        let rows: Vec<(Vec<(u32, f64)>, f64)> = unknowns
+            .par_iter()
+            .with_min_len(128)
+            .map(|&i| {
+                let mut row: Vec<(u32, f64)> = Vec::with_capacity(st.range(i).len() + 1);
+                let mut diag = 0.0;
+                let mut rhs;
+                if fluid[i] {
+                    rhs = rho / dt * st.divergence(i, &u_div) + rho * st.divergence(i, &acc_ext);
+                    for k in st.range(i) {
+                        let j = st.nbr[k] as usize;
+                        let c = st.lap[k];
+                        diag -= c;
+                        if idx[j] != u32::MAX {
+                            row.push((idx[j], c));
+                        } else {
+                            rhs -= c * pfix[j];
+                        }
+                    }
+                } else {
+                    diag = 1.0;
+                    let mut wsum = 0.0;
+                    let mut acc = 0.0;
+                    let mut ent: Vec<(usize, f64)> = Vec::new();
+                    // the short radius first; a wall particle with no fluid that close (a
+                    // corner particle reached only diagonally) averages over its whole
+                    // neighbourhood
+                    for radius in [wall_radius, prm.radius()] {
+                        for k in st.range(i) {
+                            let j = st.nbr[k] as usize;
+                            if !fluid[j] {
+                                continue;
+                            }
+                            let dx = sub(self.x[i], self.x[j]);
+                            let w = weight(norm(dx) / radius);
+                            if w <= 0.0 {
+                                continue;
+                            }
+                            wsum += w;
+                            let a = [rho * g[0] + self.body_force[j][0], rho * g[1] + self.body_force[j][1], rho * g[2] + self.body_force[j][2]];
+                            acc += w * dot(a, dx);
+                            ent.push((j, w));
+                        }
+                        if wsum > 0.0 {
+                            break;
+                        }
+                    }
+                    rhs = acc / wsum;
+                    for (j, w) in ent {
+                        let c = -w / wsum;
+                        if idx[j] != u32::MAX {
+                            row.push((idx[j], c));
+                        } else {
+                            rhs -= c * pfix[j];
+                        }
+                    }
+                }
+                row.push((idx[i], diag));
+                (row, rhs)
+            })
+            .collect();
+        let m = unknowns.len();
+        let mut a = CsrMatrix { n: m, row_ptr: Vec::with_capacity(m + 1), col: Vec::new(), val: Vec::new() };
+        a.row_ptr.push(0);
+        let mut b = Vec::with_capacity(m);
+        for (row, r) in rows {
+            for (c, v) in row {
+                a.col.push(c);
+                a.val.push(v);
+            }
+            a.row_ptr.push(a.col.len());
+            b.push(r);
+        }
+        let t3 = Instant::now();
+        let mut psol: Vec<f64> = unknowns.iter().map(|&i| self.p[i]).collect();
+        if m > 0 {
+            let r = bicgstab_l(&a, &b, &mut psol, &prm.pressure).map_err(|e| match e {
+                FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged {
+                    solver: format!("pressure {solver} at fluid step {} (t = {:.6e} s)", self.step, self.time),
+                    iterations,
+                    residual,
+                    tolerance,
+                },
+                other => other,
+            })?;
+            rep.pressure_iterations = r.iterations;
+            rep.pressure_residual = r.relative_residual;
+        }
+        let t4 = Instant::now();
+        let mut p = pfix;
+        for (k, &i) in unknowns.iter().enumerate() {
+            p[i] = psol[k];
+        }
+
+        // correction and move
+        let mut unew = ustar;
+        unew.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, ui)| {
+            if fluid[i] {
+                let gp = if dirichlet[i] { st.linear_gradient(&self.x, i, &p) } else { st.gradient(i, &p) };
+                for c in 0..3 {
+                    ui[c] -= dt / rho * gp[c];
+                }
+            }
+        });
+        let mut xnew = self.x.clone();
+        for i in 0..n {
+            if fluid[i] {
+                for c in 0..3 {
+                    xnew[i][c] += dt * unew[i][c];
+                }
+            }
+        }
+        if prm.shifting > 0.0 {
+            let umax = unew.iter().zip(&fluid).filter(|(_, &f)| f).map(|(v, _)| norm(*v)).fold(0.0, f64::max);
+            let d = prm.shifting * prm.spacing * umax * dt;
+            let rad = prm.radius();
+            let x = &self.x;
+            let shifts: Vec<Vec3> = (0..n)
+                .into_par_iter()
+                .with_min_len(256)
+                .map(|i| {
+                    if !fluid[i] || d == 0.0 {
+                        return [0.0; 3];
+                    }
+                    // grad C, C = n / n0, from the weight's derivative
+                    let mut gc = [0.0; 3];
+                    for k in st.range(i) {
+                        let j = st.nbr[k] as usize;
+                        let dxv = sub(x[i], x[j]);
+                        let r = norm(dxv);
+                        if r == 0.0 {
+                            continue;
+                        }
+                        let q = r / rad;
+                        let dw = -12.0 * q * (1.0 - q) * (1.0 - q) / rad;
+                        for c in 0..3 {
+                            gc[c] += dw * dxv[c] / r / self.n0;
+                        }
+                    }
+                    let mut s = [-d * gc[0], -d * gc[1], -d * gc[2]];
+                    if info.surface[i] {
+                        let nn = info.normal[i];
+                        let a = dot(s, nn);
+                        for c in 0..3 {
+                            s[c] -= a * nn[c];
+                        }
+                    }
+                    let sn = norm(s);
+                    let cap = 0.1 * prm.spacing;
+                    if sn > cap {
+                        for c in 0..3 {
+                            s[c] *= cap / sn;
+                        }
+                    }
+                    s
+                })
+                .collect();
+            for i in 0..n {
+                for c in 0..3 {
+                    xnew[i][c] += shifts[i][c];
+                }
+            }
+        }
+        // Wall guard. Free-surface particles carry P = gamma kappa and no equation of their own,
+        // so nothing in the pressure stops one that falls onto a wall (a splash landing, a surge
+        // front running down onto the floor). A fluid particle may come no closer than
+        // WALL_GUARD spacings to a wall's surface (half a spacing beyond its outer particle
+        // layer, along the wall normal): it is put back to that distance and its velocity
+        // into the wall removed. Counted in the step report (`wall_guard`).
+        let half = 0.5 * prm.spacing;
+        let dmin = WALL_GUARD * prm.spacing;
+        let mut guard = 0usize;
+        for i in 0..n {
+            if !fluid[i] {
+                continue;
+            }
+            let mut worst: Option<(f64, Vec3)> = None;
+            for k in st.range(i) {
+                let j = st.nbr[k] as usize;
+                if fluid[j] {
+                    continue;
+                }
+                let nw = self.wall_normal[j];
+                let d = dot(sub(xnew[i], self.x[j]), nw) - half;
+                // only walls this particle is over (within a spacing of the normal line)
+                let along = sub(sub(xnew[i], self.x[j]), [nw[0] * (d + half), nw[1] * (d + half), nw[2] * (d + half)]);
+                if norm(along) > prm.spacing {
+                    continue;
+                }
+                if d < dmin && worst.map_or(true, |(w, _)| d < w) {
+                    worst = Some((d, nw));
+                }
+            }
+            if let Some((d, nw)) = worst {
+                guard += 1;
+                for c in 0..3 {
+                    xnew[i][c] += (dmin - d) * nw[c];
+                }
+                let un = dot(unew[i], nw);
+                if un < 0.0 {
+                    for c in 0..3 {
+                        unew[i][c] -= un * nw[c];
+                    }
+                }
+            }
+        }
+        rep.wall_guard = guard;
+        let t5 = Instant::now();
+
+        // checks before the state is committed
+        for i in 0..n {
+            if !fluid[i] {
+                continue;
+            }
+            let (xi, ui) = (xnew[i], unew[i]);
+            if !(xi.iter().chain(ui.iter()).all(|v| v.is_finite())) {
+                return Err(FerroxError::Numerical { context: format!("fluid step {} (t = {:.6e} s)", self.step, self.time), detail: format!("particle {i} has a non-finite position or velocity") });
+            }
+            if (0..3).any(|d| xi[d] < prm.bounds.0[d] || xi[d] > prm.bounds.1[d]) {
+                return Err(FerroxError::Numerical {
+                    context: format!("fluid step {} (t = {:.6e} s)", self.step, self.time),
+                    detail: format!("particle {i} left the bounds at {xi:?} with speed {:.3e} m/s (had {} neighbours, fit order {}, surface {}, pressure {:.3e} Pa)", norm(ui), st.range(i).len(), st.order[i], dirichlet[i], p[i]),
+                });
+            }
+        }
+        self.x = xnew;
+        self.u = unew;
+        self.p = p;
+        self.surface = dirichlet;
+        self.curvature = kappa;
+        self.number_density = info.number_density;
+        self.time += dt;
+        self.step += 1;
+        rep.t_stencil = (t1 - t0).as_secs_f64();
+        rep.t_surface = (t2 - t1).as_secs_f64();
+        rep.t_assembly = (t3 - t2).as_secs_f64();
+        rep.t_solve = (t4 - t3).as_secs_f64();
+        rep.t_update = (t5 - t4).as_secs_f64();
+        for (tot, v) in self.totals.iter_mut().zip([rep.t_stencil, rep.t_surface, rep.t_assembly, rep.t_solve, rep.t_update]) {
+            *tot += v;
+        }
+        self.total_pressure_iterations += rep.pressure_iterations as u64;
+        self.last = rep;
+        Ok(())
+    }
+
+    /// Advances `steps` steps or until `until_time` [s] is reached (whichever is first). On a
+    /// failure the state is put back to the last step that was a multiple of `check_every`
+    /// (the last good state) and the error is returned.
+    pub fn run(&mut self, steps: u64, until_time: Option<f64>, check_every: u64, mut ext: Option<&mut dyn BodyForce>) -> Result<u64> {
+        let check_every = check_every.max(1);
+        let mut good = self.state();
+        let mut done = 0;
+        while done < steps {
+            if let Some(t) = until_time {
+                if self.time >= t * (1.0 - 1e-12) {
+                    break;
+                }
+            }
+            let r = match ext.as_mut() {
+                Some(e) => self.advance(Some(&mut **e)),
+                None => self.advance(None),
+            };
+            if let Err(e) = r {
+                let at = (self.step, self.time);
+                let gstep = good.step;
+                self.set_state(good)?;
+                return Err(match e {
+                    FerroxError::Numerical { context, detail } => FerroxError::Numerical {
+                        context,
+                        detail: format!("{detail}; state put back to the last good step {gstep} (failed at step {} t = {:.6e} s)", at.0, at.1),
+                    },
+                    FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged {
+                        solver: format!("{solver} [state put back to the last good step {gstep}]"),
+                        iterations,
+                        residual,
+                        tolerance,
+                    },
+                    other => other,
+                });
+            }
+            done += 1;
+            if self.step % check_every == 0 {
+                good = self.state();
+            }
+        }
+        Ok(done)
+    }
+
+    /// Weighted mean of the pressure over the fluid particles near `point` (within the
+    /// influence radius), a probe for validation [Pa].
+    pub fn probe_pressure(&self, point: Vec3) -> Option<f64> {
+        let rad = self.params.radius();
+        let (mut s, mut w) = (0.0, 0.0);
+        for i in 0..self.x.len() {
+            if self.kind[i] != FLUID {
+                continue;
+            }
+            let r = norm(sub(self.x[i], point));
+            if r < rad {
+                let wi = weight(r / rad);
+                s += wi * self.p[i];
+                w += wi;
+            }
+        }
+        (w > 0.0).then(|| s / w)
+    }
+}

@@ -1,0 +1,498 @@
+//! WLSM operators (thesis Sec. 2.1.2-2.1.3): at particle i, a quadratic polynomial in the
+//! relative coordinates (basis p = [x, y, z, x^2, y^2, z^2, xy, xz, yz, 1], m = 10, eqs. 2.7-2.8)
+//! is fitted to the neighbours within the influence radius R with the quartic spline weight
+//! w(q) = 1 - 6q^2 + 8q^3 - 3q^4, q = r / R (2.11), through the normal equations
+//! X^T W X a = X^T W b (2.17). The gradient is (a1, a2, a3) and the Laplacian 2 (a4 + a5 + a6).
+//!
+//! Because the fit is linear in the data, each derivative is a fixed linear combination of the
+//! neighbours' values: the rows of (X^T W X)^-1 X^T W give one coefficient per neighbour
+//! (thesis 2.30). They are stored per neighbour and used both explicitly (viscosity,
+//! divergence, pressure gradient) and to assemble the sparse pressure Laplacian. Since the fit
+//! reproduces constants exactly, the coefficients of a derivative sum to zero, so operators
+//! are applied in difference form sum_j c_j (f_j - f_i), which is exact for a constant field
+//! to the last bit.
+//!
+//! Deliberate handling of poor neighbourhoods (surface particles see one side only, splashes
+//! see few neighbours): the 9 x 9 normal matrix is factorized by Cholesky in coordinates
+//! scaled by R; a pivot below `PIVOT_TOL` of the largest diagonal entry, or fewer than
+//! `MIN_QUADRATIC_NEIGHBOURS` neighbours, means the quadratic fit is not determined well
+//! enough to trust, and the particle falls back to a
+//! linear fit (gradient only, Laplacian coefficients zero); with fewer than three independent
+//! directions it gets no derivatives at all. Both fallbacks are counted (`StencilStats`) and
+//! reported in the run log.
+
+use ferrox_core::cells::CellList;
+use ferrox_core::vec3::{dot, sub, Vec3};
+use rayon::prelude::*;
+
+/// Relative Cholesky pivot below which a fit is treated as singular / ill-conditioned.
+pub const PIVOT_TOL: f64 = 1e-6;
+/// The fewest neighbours for a quadratic fit (10 unknowns): twice the unknowns, so that a
+/// barely determined fit (whose coefficients swing wildly) is never used.
+pub const MIN_QUADRATIC_NEIGHBOURS: usize = 20;
+/// A quadratic Laplacian row whose centre coefficient is below this fraction of the sum of
+/// its neighbour coefficients' magnitudes is not trusted (on a lattice the fraction is 1; a
+/// distorted one-sided neighbourhood can even make it negative, an anti-diffusive row that
+/// puts a spike into the pressure): such rows use the always-diffusive MPS Laplacian
+/// (2 d / (lambda n0)) sum_j w_ij (f_j - f_i) (Koshizuka & Oka, Nucl. Sci. Eng. 123, 1996)
+/// instead, and are counted.
+pub const MIN_LAPLACIAN_DOMINANCE: f64 = 0.25;
+/// The fewest neighbours for the linear fallback (3 unknowns).
+pub const MIN_LINEAR_NEIGHBOURS: usize = 5;
+
+/// The quartic spline weight of thesis eq. 2.11 (zero outside q = 1).
+#[inline]
+pub fn weight(q: f64) -> f64 {
+    if q >= 1.0 {
+        0.0
+    } else {
+        let q2 = q * q;
+        1.0 - 6.0 * q2 + 8.0 * q2 * q - 3.0 * q2 * q2
+    }
+}
+
+/// Reference number density: sum of weights over a full cubic lattice of the given spacing.
+pub fn lattice_number_density(spacing: f64, radius: f64) -> f64 {
+    let m = (radius / spacing).ceil() as i64 + 1;
+    let mut s = 0.0;
+    for i in -m..=m {
+        for j in -m..=m {
+            for k in -m..=m {
+                if i == 0 && j == 0 && k == 0 {
+                    continue;
+                }
+                let r = spacing * ((i * i + j * j + k * k) as f64).sqrt();
+                s += weight(r / radius);
+            }
+        }
+    }
+    s
+}
+
+/// Neighbour lists (within `radius`, self excluded) of every particle in CSR form, with
+/// weights, plus per-neighbour operator coefficients for the particles that have stencils.
+#[derive(Debug, Clone, Default)]
+pub struct Stencils {
+    pub radius: f64,
+    pub ptr: Vec<usize>,
+    pub nbr: Vec<u32>,
+    pub w: Vec<f64>,
+    /// Gradient coefficients [d/dx, d/dy, d/dz] per neighbour entry [1/m].
+    pub grad: Vec<[f64; 3]>,
+    /// Laplacian coefficient per neighbour entry [1/m^2].
+    pub lap: Vec<f64>,
+    /// Per particle: 2 = quadratic fit, 1 = linear fallback, 0 = no derivatives / no stencil.
+    pub order: Vec<u8>,
+    /// Per particle: the Laplacian is the MPS fallback.
+    pub mps_laplacian: Vec<bool>,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StencilStats {
+    pub quadratic: usize,
+    /// Quadratic fits whose Laplacian was replaced by the MPS one (see MIN_LAPLACIAN_DOMINANCE).
+    pub laplacian_fallback: usize,
+    pub linear_fallback: usize,
+    pub no_derivatives: usize,
+    pub mean_neighbours: f64,
+}
+
+#[inline]
+fn basis(r: Vec3) -> [f64; 10] {
+    let [x, y, z] = r;
+    [x, y, z, x * x, y * y, z * z, x * y, x * z, y * z, 1.0]
+}
+
+/// Cholesky factorization in place of the leading `m` x `m` block; false when a pivot is
+/// below `PIVOT_TOL` of the largest diagonal entry.
+fn cholesky<const N: usize>(a: &mut [[f64; N]; N], m: usize) -> bool {
+    let scale = (0..m).map(|i| a[i][i]).fold(0.0, f64::max);
+    if !(scale > 0.0) {
+        return false;
+    }
+    for j in 0..m {
+        let mut d = a[j][j];
+        for k in 0..j {
+            d -= a[j][k] * a[j][k];
+        }
+        if !(d > PIVOT_TOL * scale) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j][j] = d;
+        for i in j + 1..m {
+            let mut s = a[i][j];
+            for k in 0..j {
+                s -= a[i][k] * a[j][k];
+            }
+            a[i][j] = s / d;
+        }
+    }
+    true
+}
+
+fn chol_solve<const N: usize>(l: &[[f64; N]; N], m: usize, b: &mut [f64; N]) {
+    for i in 0..m {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i][k] * b[k];
+        }
+        b[i] = s / l[i][i];
+    }
+    for i in (0..m).rev() {
+        let mut s = b[i];
+        for k in i + 1..m {
+            s -= l[k][i] * b[k];
+        }
+        b[i] = s / l[i][i];
+    }
+}
+
+/// Computes the coefficients for one particle from relative positions `rel` (already divided
+/// by R) and weights `w`. Writes into `grad` / `lap` (length = rel.len()) and returns the order.
+///
+/// The constant of the 10-term basis is pinned to the particle's own value (the fit passes
+/// through f_i), so the 9 remaining coefficients are fitted to the differences f_j - f_i
+/// (the "type A" least squares of Tamai & Koshizuka, Comput. Part. Mech. 1, 2014). That is
+/// the thesis's fit in the limit of a dominant centre weight, which the thesis asks for
+/// (Fig. 2.2: the fit "approaches point i"). Measured on the dam break: with the centre as an
+/// ordinary data point of weight 1 the pressure matrix is far from diagonally dominant and
+/// BiCGStab(2) needed 400-700 products per step and the run blew up at T = 0.9; pinned, 60-70
+/// products and a stable run.
+fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]) -> u8 {
+    let mut a = [[0.0f64; 9]; 9];
+    for (r, &wk) in rel.iter().zip(w) {
+        let p = basis(*r);
+        for i in 0..9 {
+            let wi = wk * p[i];
+            for j in 0..=i {
+                a[i][j] += wi * p[j];
+            }
+        }
+    }
+    for i in 0..9 {
+        for j in i + 1..9 {
+            a[i][j] = a[j][i];
+        }
+    }
+    let mut l = a;
+    if rel.len() >= MIN_QUADRATIC_NEIGHBOURS && cholesky(&mut l, 9) {
+        // y_k = A^-1 e_k for x, y, z; y_L = A^-1 * 2 (e_xx + e_yy + e_zz)
+        let mut ys = [[0.0f64; 9]; 4];
+        for c in 0..3 {
+            ys[c][c] = 1.0;
+            chol_solve(&l, 9, &mut ys[c]);
+        }
+        ys[3][3] = 2.0;
+        ys[3][4] = 2.0;
+        ys[3][5] = 2.0;
+        chol_solve(&l, 9, &mut ys[3]);
+        for (k, (r, &wk)) in rel.iter().zip(w).enumerate() {
+            let p = basis(*r);
+            let mut c = [0.0; 4];
+            for (ci, y) in c.iter_mut().zip(&ys) {
+                *ci = wk * p[..9].iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
+            }
+            grad[k] = [c[0], c[1], c[2]];
+            lap[k] = c[3];
+        }
+        return 2;
+    }
+    let mut l3 = [[0.0f64; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            l3[i][j] = a[i][j];
+        }
+    }
+    if rel.len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut l3, 3) {
+        let mut ys = [[0.0f64; 3]; 3];
+        for c in 0..3 {
+            ys[c][c] = 1.0;
+            chol_solve(&l3, 3, &mut ys[c]);
+        }
+        for (k, (r, &wk)) in rel.iter().zip(w).enumerate() {
+            for c in 0..3 {
+                grad[k][c] = wk * (r[0] * ys[c][0] + r[1] * ys[c][1] + r[2] * ys[c][2]);
+            }
+            lap[k] = 0.0;
+        }
+        return 1;
+    }
+    grad.iter_mut().for_each(|g| *g = [0.0; 3]);
+    lap.iter_mut().for_each(|l| *l = 0.0);
+    0
+}
+
+impl Stencils {
+    /// Builds neighbour lists for all `x` and operator coefficients for those with
+    /// `needs[i]`. Deterministic: neighbours are listed in cell-list order.
+    pub fn build(x: &[Vec3], needs: &[bool], radius: f64, spacing: f64) -> (Stencils, StencilStats) {
+        let n = x.len();
+        let cells = CellList::build(x, radius);
+        let r2 = radius * radius;
+        let lists: Vec<Vec<(u32, f64)>> = (0..n)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                let mut v = Vec::with_capacity(96);
+                cells.for_each_candidate(x[i], |j| {
+                    if j != i {
+                        let d = sub(x[j], x[i]);
+                        let q2 = dot(d, d);
+                        if q2 < r2 {
+                            v.push((j as u32, weight(q2.sqrt() / radius)));
+                        }
+                    }
+                });
+                v
+            })
+            .collect();
+        let mut ptr = Vec::with_capacity(n + 1);
+        ptr.push(0usize);
+        for l in &lists {
+            ptr.push(ptr.last().unwrap() + l.len());
+        }
+        let ne = *ptr.last().unwrap();
+        let mut nbr = Vec::with_capacity(ne);
+        let mut w = Vec::with_capacity(ne);
+        for l in &lists {
+            for &(j, wj) in l {
+                nbr.push(j);
+                w.push(wj);
+            }
+        }
+        drop(lists);
+        // MPS Laplacian factor 2 d / (lambda n0) in units of 1 / R^2, lambda and n0 of the
+        // cubic lattice of the given spacing
+        let mps_factor = {
+            let h = spacing;
+            let m = (radius / spacing).ceil() as i64 + 1;
+            let (mut n0, mut l2) = (0.0, 0.0);
+            for i in -m..=m {
+                for j in -m..=m {
+                    for k in -m..=m {
+                        let r = h * ((i * i + j * j + k * k) as f64).sqrt() / radius;
+                        if r > 0.0 {
+                            n0 += weight(r);
+                            l2 += weight(r) * r * r;
+                        }
+                    }
+                }
+            }
+            2.0 * 3.0 / ((l2 / n0) * n0)
+        };
+        let mut grad = vec![[0.0; 3]; ne];
+        let mut lap = vec![0.0; ne];
+        let mut order = vec![0u8; n];
+        // split the coefficient arrays by particle so rows fill in parallel
+        {
+            let mut gslices: Vec<&mut [[f64; 3]]> = Vec::with_capacity(n);
+            let mut lslices: Vec<&mut [f64]> = Vec::with_capacity(n);
+            let (mut grest, mut lrest) = (&mut grad[..], &mut lap[..]);
+            for i in 0..n {
+                let len = ptr[i + 1] - ptr[i];
+                let (g, gr) = std::mem::take(&mut grest).split_at_mut(len);
+                let (l, lr) = std::mem::take(&mut lrest).split_at_mut(len);
+                gslices.push(g);
+                lslices.push(l);
+                grest = gr;
+                lrest = lr;
+            }
+            gslices.into_par_iter().zip(lslices).zip(order.par_iter_mut()).enumerate().with_min_len(64).for_each(
+                |(i, ((g, l), o))| {
+                    if !needs[i] {
+                        return;
+                    }
+                    let rng = ptr[i]..ptr[i + 1];
+                    let rel: Vec<Vec3> = nbr[rng.clone()].iter().map(|&j| {
+                        let d = sub(x[j as usize], x[i]);
+                        [d[0] / radius, d[1] / radius, d[2] / radius]
+                    }).collect();
+                    *o = fit_one(&rel, &w[rng.clone()], g, l);
+                    if *o == 2 {
+                        // the centre coefficient is -sum(l): it must be negative and dominant
+                        let centre: f64 = l.iter().sum::<f64>();
+                        let off: f64 = l.iter().map(|c| c.abs()).sum();
+                        if !(centre >= MIN_LAPLACIAN_DOMINANCE * off) {
+                            // coefficients are per R^2 here (scaled below)
+                            let c = mps_factor;
+                            for (lk, &wk) in l.iter_mut().zip(&w[rng]) {
+                                *lk = c * wk;
+                            }
+                            *o = 3;
+                        }
+                    }
+                    let s1 = 1.0 / radius;
+                    let s2 = s1 * s1;
+                    for gk in g.iter_mut() {
+                        gk[0] *= s1;
+                        gk[1] *= s1;
+                        gk[2] *= s1;
+                    }
+                    for lk in l.iter_mut() {
+                        *lk *= s2;
+                    }
+                },
+            );
+        }
+        let mps_laplacian: Vec<bool> = order.iter().map(|&o| o == 3).collect();
+        for o in order.iter_mut() {
+            if *o == 3 {
+                *o = 2;
+            }
+        }
+        let mut st = StencilStats::default();
+        st.laplacian_fallback = mps_laplacian.iter().filter(|&&b| b).count();
+        let mut nstencil = 0usize;
+        for i in 0..n {
+            if needs[i] {
+                nstencil += 1;
+                st.mean_neighbours += (ptr[i + 1] - ptr[i]) as f64;
+                match order[i] {
+                    2 => st.quadratic += 1,
+                    1 => st.linear_fallback += 1,
+                    _ => st.no_derivatives += 1,
+                }
+            }
+        }
+        if nstencil > 0 {
+            st.mean_neighbours /= nstencil as f64;
+        }
+        (Stencils { radius, ptr, nbr, w, grad, lap, order, mps_laplacian }, st)
+    }
+
+    #[inline]
+    pub fn range(&self, i: usize) -> std::ops::Range<usize> {
+        self.ptr[i]..self.ptr[i + 1]
+    }
+
+    /// Gradient of a scalar field at particle i.
+    pub fn gradient(&self, i: usize, f: &[f64]) -> Vec3 {
+        let mut g = [0.0; 3];
+        for k in self.range(i) {
+            let df = f[self.nbr[k] as usize] - f[i];
+            for c in 0..3 {
+                g[c] += self.grad[k][c] * df;
+            }
+        }
+        g
+    }
+
+    /// Gradient of a scalar field at particle i from a linear (first-order) weighted fit, for
+    /// free-surface particles, whose one-sided quadratic fits extrapolate: used for their
+    /// pressure gradient. Zero when the neighbourhood spans fewer than three directions.
+    pub fn linear_gradient(&self, x: &[Vec3], i: usize, f: &[f64]) -> Vec3 {
+        let rad = self.radius;
+        let mut a = [[0.0f64; 3]; 3];
+        let mut b = [0.0f64; 3];
+        for k in self.range(i) {
+            let j = self.nbr[k] as usize;
+            let d = sub(x[j], x[i]);
+            let r = [d[0] / rad, d[1] / rad, d[2] / rad];
+            let df = f[j] - f[i];
+            for p in 0..3 {
+                for q in 0..3 {
+                    a[p][q] += self.w[k] * r[p] * r[q];
+                }
+                b[p] += self.w[k] * r[p] * df;
+            }
+        }
+        if self.range(i).len() < MIN_LINEAR_NEIGHBOURS || !cholesky(&mut a, 3) {
+            return [0.0; 3];
+        }
+        chol_solve(&a, 3, &mut b);
+        [b[0] / rad, b[1] / rad, b[2] / rad]
+    }
+
+    /// Laplacian of a scalar field at particle i.
+    pub fn laplacian(&self, i: usize, f: &[f64]) -> f64 {
+        self.range(i).map(|k| self.lap[k] * (f[self.nbr[k] as usize] - f[i])).sum()
+    }
+
+    /// Divergence of a vector field at particle i.
+    pub fn divergence(&self, i: usize, u: &[Vec3]) -> f64 {
+        let mut s = 0.0;
+        for k in self.range(i) {
+            let d = sub(u[self.nbr[k] as usize], u[i]);
+            s += dot(self.grad[k], d);
+        }
+        s
+    }
+
+    /// Laplacian of a vector field at particle i.
+    pub fn vector_laplacian(&self, i: usize, u: &[Vec3]) -> Vec3 {
+        let mut s = [0.0; 3];
+        for k in self.range(i) {
+            let d = sub(u[self.nbr[k] as usize], u[i]);
+            for c in 0..3 {
+                s[c] += self.lap[k] * d[c];
+            }
+        }
+        s
+    }
+
+    /// Number density sum_j w_ij of particle i (self excluded).
+    pub fn number_density(&self, i: usize) -> f64 {
+        self.w[self.range(i)].iter().sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cloud(n_side: usize, h: f64, jitter: f64, seed: u64) -> Vec<Vec3> {
+        let mut s = seed;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+        };
+        let mut x = vec![];
+        for i in 0..n_side {
+            for j in 0..n_side {
+                for k in 0..n_side {
+                    x.push([
+                        (i as f64 + jitter * rnd()) * h,
+                        (j as f64 + jitter * rnd()) * h,
+                        (k as f64 + jitter * rnd()) * h,
+                    ]);
+                }
+            }
+        }
+        x
+    }
+
+    #[test]
+    fn exact_for_quadratics_on_a_perturbed_cloud() {
+        let h = 1e-3;
+        let x = cloud(10, h, 0.6, 1);
+        let needs = vec![true; x.len()];
+        let (st, stats) = Stencils::build(&x, &needs, 2.6 * h, h);
+        assert_eq!(stats.no_derivatives, 0);
+        let f = |p: Vec3| 3.0 + 2e3 * p[0] - 1e3 * p[1] + 5e2 * p[2] + 4e6 * p[0] * p[0] - 3e6 * p[1] * p[2] + 1e6 * p[2] * p[2];
+        let fv: Vec<f64> = x.iter().map(|p| f(*p)).collect();
+        let mut worst = (0.0f64, 0.0f64);
+        for i in 0..x.len() {
+            if st.order[i] != 2 {
+                continue;
+            }
+            let p = x[i];
+            let g = st.gradient(i, &fv);
+            let ge = [2e3 + 8e6 * p[0], -1e3 - 3e6 * p[2], 5e2 - 3e6 * p[1] + 2e6 * p[2]];
+            for c in 0..3 {
+                worst.0 = worst.0.max((g[c] - ge[c]).abs() / 1e4);
+            }
+            worst.1 = worst.1.max((st.laplacian(i, &fv) - 1e7).abs() / 1e7);
+        }
+        assert!(worst.0 < 1e-10 && worst.1 < 1e-10, "{worst:?}");
+    }
+
+    #[test]
+    fn lattice_density_matches_a_built_lattice() {
+        let h = 1.0;
+        let x = cloud(13, h, 0.0, 0);
+        let (st, _) = Stencils::build(&x, &vec![false; x.len()], 2.6, 1.0);
+        let centre = 6 * 169 + 6 * 13 + 6;
+        assert!((st.number_density(centre) - lattice_number_density(h, 2.6)).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,195 @@
+//! Free-surface detection and curvature.
+//!
+//! Detection (thesis refs. 48-50, standard MPS / LSMPS practice): a particle whose number
+//! density n_i = sum_j w_ij falls below `beta * n0` is a candidate; a candidate is on the free
+//! surface when the "umbrella" region outside it along its normal is empty (Marrone et al.,
+//! Comput. Phys. Commun. 181, 2010: no neighbour j with r_ij >= sqrt(2) h and |x_j - T| < h,
+//! or r_ij < sqrt(2) h and |t . x_ji| + |n . (x_j - T)| < h, T = x_i + h n, here h = 1.33
+//! spacing as in that paper). The normal is the unbalance of the neighbourhood,
+//! n = -sum_j w_ij x_ji / |...|. Particles under `SURE_SURFACE` of the reference density
+//! (thin sheets, splashes, a quarter of the neighbourhood missing) are surface without the
+//! test; candidates with almost no unbalance are not.
+//!
+//! Curvature (thesis 2.32 with the digest's erratum): a weighted quadratic surface
+//! zeta = F(xi, eta) = a xi + b eta + c xi^2 + d eta^2 + e xi eta + f is fitted to the surface
+//! neighbours' coordinates in a frame whose zeta axis is the normal; the total (twice mean)
+//! curvature is kappa = -div(grad F / (1 + |grad F|^2)^(1/2)), at the centre
+//! -[(1 + b^2) 2c - 2 a b e + (1 + a^2) 2d] / (1 + a^2 + b^2)^(3/2) (positive for a convex
+//! drop). The fitted surface passes through particle centres, which lie about half a spacing
+//! inside the fluid's actual boundary; the curvature is moved out to the boundary as that of
+//! the parallel surface at distance delta = spacing / 2 (principal curvatures
+//! k -> k / (1 + delta k)), so a sphere of particles of volume-equivalent radius R_d gets
+//! 2 / R_d rather than 2 / (R_d - spacing / 2).
+
+use crate::stencil::{weight, Stencils};
+use ferrox_core::vec3::{cross, dot, norm, scale, sub, Vec3};
+use rayon::prelude::*;
+
+/// Number-density ratio below which a particle is on the surface without a geometric test.
+pub const SURE_SURFACE: f64 = 0.75;
+
+pub struct SurfaceInfo {
+    pub surface: Vec<bool>,
+    pub normal: Vec<Vec3>,
+    pub number_density: Vec<f64>,
+}
+
+pub fn detect(x: &[Vec3], fluid: &[bool], st: &Stencils, n0: f64, beta: f64, spacing: f64) -> SurfaceInfo {
+    let n = x.len();
+    let h = 1.33 * spacing;
+    let sq2h = std::f64::consts::SQRT_2 * h;
+    let res: Vec<(bool, Vec3, f64)> = (0..n)
+        .into_par_iter()
+        .with_min_len(256)
+        .map(|i| {
+            if !fluid[i] {
+                return (false, [0.0; 3], 0.0);
+            }
+            let r = st.range(i);
+            let nd: f64 = st.w[r.clone()].iter().sum();
+            let mut b = [0.0; 3];
+            for k in r.clone() {
+                let d = sub(x[st.nbr[k] as usize], x[i]);
+                for c in 0..3 {
+                    b[c] -= st.w[k] * d[c];
+                }
+            }
+            let bn = norm(b);
+            let nrm = if bn > 0.0 { scale(b, 1.0 / bn) } else { [0.0, 0.0, 1.0] };
+            if r.len() < 4 {
+                return (true, nrm, nd);
+            }
+            if nd >= beta * n0 {
+                return (false, nrm, nd);
+            }
+            // a quarter of the neighbourhood missing: surface whatever the geometry says
+            if nd < SURE_SURFACE * n0 {
+                return (true, nrm, nd);
+            }
+            // unbalance small compared with a half-space's (~ n0 * R / 4): a thin sheet or
+            // an interior particle in a sparse patch
+            if bn < 0.02 * n0 * spacing {
+                return (false, nrm, nd);
+            }
+            let t = [x[i][0] + h * nrm[0], x[i][1] + h * nrm[1], x[i][2] + h * nrm[2]];
+            for k in r {
+                let xj = x[st.nbr[k] as usize];
+                let xji = sub(xj, x[i]);
+                let rij = norm(xji);
+                let dt = sub(xj, t);
+                let inside = if rij >= sq2h {
+                    norm(dt) < h
+                } else {
+                    let along = dot(xji, nrm);
+                    let perp = norm(sub(xji, scale(nrm, along)));
+                    perp + dot(nrm, dt).abs() < h
+                };
+                if inside {
+                    return (false, nrm, nd);
+                }
+            }
+            (true, nrm, nd)
+        })
+        .collect();
+    let mut info = SurfaceInfo { surface: vec![false; n], normal: vec![[0.0; 3]; n], number_density: vec![0.0; n] };
+    for (i, (s, nv, nd)) in res.into_iter().enumerate() {
+        info.surface[i] = s;
+        info.normal[i] = nv;
+        info.number_density[i] = nd;
+    }
+    info
+}
+
+/// Total curvature kappa [1/m] at every surface particle (0 elsewhere) and the number of
+/// surface particles whose fit failed (too few or degenerate surface neighbours: kappa = 0).
+pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) -> (Vec<f64>, usize) {
+    let n = x.len();
+    let rad = st.radius;
+    let delta = 0.5 * spacing;
+    let out: Vec<Option<f64>> = (0..n)
+        .into_par_iter()
+        .with_min_len(128)
+        .map(|i| {
+            if !info.surface[i] {
+                return Some(0.0);
+            }
+            let nz = info.normal[i];
+            // tangent frame
+            let helper = if nz[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+            let t1 = {
+                let c = cross(nz, helper);
+                scale(c, 1.0 / norm(c))
+            };
+            let t2 = cross(nz, t1);
+            // normal equations for [a, b, c, d, e, f] (6 x 6), self included with weight 1
+            let mut a = [[0.0f64; 6]; 6];
+            let mut rhs = [0.0f64; 6];
+            let mut count = 0usize;
+            let mut add = |xi: f64, eta: f64, zeta: f64, w: f64| {
+                let p = [xi, eta, xi * xi, eta * eta, xi * eta, 1.0];
+                for r in 0..6 {
+                    for c in 0..6 {
+                        a[r][c] += w * p[r] * p[c];
+                    }
+                    rhs[r] += w * p[r] * zeta;
+                }
+            };
+            add(0.0, 0.0, 0.0, 1.0);
+            for k in st.range(i) {
+                let j = st.nbr[k] as usize;
+                if !info.surface[j] || dot(info.normal[j], nz) <= 0.0 {
+                    continue;
+                }
+                let d = sub(x[j], x[i]);
+                let q = norm(d) / rad;
+                add(dot(d, t1) / rad, dot(d, t2) / rad, dot(d, nz) / rad, weight(q));
+                count += 1;
+            }
+            if count < 6 {
+                return None;
+            }
+            let sol = solve6(a, rhs)?;
+            let (fa, fb, fc, fd, fe) = (sol[0], sol[1], sol[2], sol[3], sol[4]);
+            let g2 = 1.0 + fa * fa + fb * fb;
+            let kappa = -((1.0 + fb * fb) * 2.0 * fc - 2.0 * fa * fb * fe + (1.0 + fa * fa) * 2.0 * fd) / g2.powf(1.5) / rad;
+            let gauss = (4.0 * fc * fd - fe * fe) / (g2 * g2) / (rad * rad);
+            let hm = 0.5 * kappa;
+            let disc = (hm * hm - gauss).max(0.0).sqrt();
+            let mut k_out = 0.0;
+            for k in [hm + disc, hm - disc] {
+                k_out += k / (1.0 + delta * k).max(0.2);
+            }
+            Some(k_out)
+        })
+        .collect();
+    let fails = out.iter().filter(|o| o.is_none()).count();
+    (out.into_iter().map(|o| o.unwrap_or(0.0)).collect(), fails)
+}
+
+fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
+    let scale = (0..6).map(|i| a[i][i].abs()).fold(0.0, f64::max);
+    for col in 0..6 {
+        let piv = (col..6).max_by(|&r, &s| a[r][col].abs().total_cmp(&a[s][col].abs()))?;
+        if !(a[piv][col].abs() > 1e-10 * scale) {
+            return None;
+        }
+        a.swap(col, piv);
+        b.swap(col, piv);
+        for r in col + 1..6 {
+            let f = a[r][col] / a[col][col];
+            for c in col..6 {
+                a[r][c] -= f * a[col][c];
+            }
+            b[r] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; 6];
+    for i in (0..6).rev() {
+        let mut s = b[i];
+        for j in i + 1..6 {
+            s -= a[i][j] * x[j];
+        }
+        x[i] = s / a[i][i];
+    }
+    Some(x)
+}
