@@ -477,14 +477,20 @@ mod tests {
                 continue;
             }
             let p = x[i];
+            let lap_exact = !st.mps_laplacian[i];
             let g = st.gradient(i, &fv);
             let ge = [2e3 + 8e6 * p[0], -1e3 - 3e6 * p[2], 5e2 - 3e6 * p[1] + 2e6 * p[2]];
             for c in 0..3 {
                 worst.0 = worst.0.max((g[c] - ge[c]).abs() / 1e4);
             }
-            worst.1 = worst.1.max((st.laplacian(i, &fv) - 1e7).abs() / 1e7);
+            if lap_exact {
+                worst.1 = worst.1.max((st.laplacian(i, &fv) - 1e7).abs() / 1e7);
+            }
         }
         assert!(worst.0 < 1e-10 && worst.1 < 1e-10, "{worst:?}");
+        // the fallbacks are at the cloud's faces (one-sided neighbourhoods), none inside
+        let inner = (0..x.len()).filter(|&i| x[i].iter().all(|&c| c > 2.7 * h && c < 6.3 * h)).collect::<Vec<_>>();
+        assert!(!inner.is_empty() && inner.iter().all(|&i| !st.mps_laplacian[i] && st.order[i] == 2), "{stats:?}");
     }
 
     #[test]
