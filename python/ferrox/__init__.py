@@ -1,7 +1,7 @@
 """ferrox: mesh-free simulation of magnetic fluids and magnetic powders.
 
 Magnetostatics by the method of moments (every particle is a magnetized volume element);
-powders by the discrete element method.
+powders by the discrete element method; fluids by the weighted-least-squares meshfree method.
 SI units; magnetic quantities are named: ``polarization`` J [T], ``magnetization`` M [A/m].
 """
 
@@ -17,6 +17,15 @@ from .dem import (
     Spheres,
     TimestepWarning,
     random_bed,
+)
+from .fluid import (
+    FluidSimulation,
+    WallParticles,
+    box_walls,
+    cylinder_fluid,
+    cylinder_walls,
+    droplet,
+    fluid_block,
 )
 from .magnetics import (
     MU0,
@@ -41,6 +50,7 @@ except PackageNotFoundError:  # running from a source tree
 __all__ = [
     "BoxWall", "CylinderWall", "DEMSimulation", "LinearSpringDashpot", "PlaneWall", "PowderMagnetics", "Spheres",
     "TimestepWarning", "random_bed",
+    "FluidSimulation", "WallParticles", "box_walls", "cylinder_fluid", "cylinder_walls", "droplet", "fluid_block",
     "MU0", "BoxConductor", "CircularCoil", "CuboidMagnet", "ElementSet", "MagneticSolution",
     "MagneticSystem", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__", "d_m",
 ]

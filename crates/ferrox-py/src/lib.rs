@@ -13,6 +13,7 @@ use pyo3::types::PyDict;
 use std::sync::Arc;
 
 mod dem;
+mod fluid;
 
 create_exception!(_core, SolverError, PyException, "A solver failed (did not converge, or a numerical failure).");
 
@@ -389,6 +390,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<System>()?;
     m.add_class::<Solved>()?;
     m.add_class::<dem::DemSim>()?;
+    m.add_class::<fluid::FluidSim>()?;
     m.add_function(wrap_pyfunction!(dem::random_insert, m)?)?;
     m.add("SolverError", m.py().get_type::<SolverError>())?;
     m.add("MU0", mag::MU0)?;

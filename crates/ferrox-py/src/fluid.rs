@@ -1,0 +1,175 @@
+//! Bindings of the WLSM fluid: one `FluidSim` object owning a `ferrox_fluid::FluidSim`.
+
+use crate::{out3, rows3, to_py, vec3};
+use ferrox_core::sparse::BicgstabOptions;
+use ferrox_fluid as fl;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+#[pyclass(module = "ferrox._core")]
+pub struct FluidSim {
+    sim: fl::FluidSim,
+    run_seconds: f64,
+}
+
+#[pymethods]
+impl FluidSim {
+    /// `kind`: 0 fluid, 1 wall per particle; `wall_normals`: unit normals into the fluid
+    /// domain for wall particles (rows of fluid particles are ignored); `dt` > 0 fixes the
+    /// step, `dt` = 0 selects the adaptive step with (cfl, viscous, capillary, dt_max).
+    #[new]
+    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, shifting, bounds_lo, bounds_hi))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        positions: PyReadonlyArray2<f64>,
+        velocities: PyReadonlyArray2<f64>,
+        kind: PyReadonlyArray1<u8>,
+        wall_normals: PyReadonlyArray2<f64>,
+        density: f64,
+        viscosity: f64,
+        surface_tension: f64,
+        gravity: PyReadonlyArray1<f64>,
+        spacing: f64,
+        radius_factor: f64,
+        surface_threshold: f64,
+        dt: f64,
+        cfl: f64,
+        viscous: f64,
+        capillary: f64,
+        dt_max: f64,
+        tolerance: f64,
+        max_iterations: usize,
+        ell: usize,
+        shifting: f64,
+        bounds_lo: PyReadonlyArray1<f64>,
+        bounds_hi: PyReadonlyArray1<f64>,
+    ) -> PyResult<Self> {
+        let x = rows3("positions", &positions)?;
+        let u = rows3("velocities", &velocities)?;
+        let nrm = rows3("wall_normals", &wall_normals)?;
+        let kind = kind.as_array().to_vec();
+        let timestep = if dt > 0.0 { fl::TimeStep::Fixed(dt) } else { fl::TimeStep::Adaptive { cfl, viscous, capillary, max: dt_max } };
+        let params = fl::FluidParams {
+            density,
+            viscosity,
+            surface_tension,
+            gravity: vec3("gravity", &gravity)?,
+            spacing,
+            radius_factor,
+            surface_threshold,
+            timestep,
+            pressure: BicgstabOptions { tolerance, max_iterations, ell },
+            shifting,
+            bounds: (vec3("bounds_lo", &bounds_lo)?, vec3("bounds_hi", &bounds_hi)?),
+        };
+        let sim = fl::FluidSim::new(params, x, u, kind, nrm).map_err(to_py)?;
+        Ok(FluidSim { sim, run_seconds: 0.0 })
+    }
+
+    /// Advances up to `steps` steps, stopping at `until_time` [s] if given (GIL released).
+    /// On failure the state is the last good one (a multiple of `check_every`).
+    #[pyo3(signature = (steps, until_time=None, check_every=10))]
+    fn run(&mut self, py: Python<'_>, steps: u64, until_time: Option<f64>, check_every: u64) -> PyResult<u64> {
+        let t = std::time::Instant::now();
+        let sim = &mut self.sim;
+        let r = py.allow_threads(|| sim.run(steps, until_time, check_every, None));
+        self.run_seconds += t.elapsed().as_secs_f64();
+        r.map_err(to_py)
+    }
+
+    #[getter]
+    fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sim.x.clone())
+    }
+    #[getter]
+    fn velocities<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.sim.u.clone())
+    }
+    #[getter]
+    fn pressure<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.sim.p.clone().into_pyarray(py)
+    }
+    #[getter]
+    fn kind<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u8>> {
+        self.sim.kind.clone().into_pyarray(py)
+    }
+    #[getter]
+    fn surface<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        self.sim.surface.clone().into_pyarray(py)
+    }
+    #[getter]
+    fn curvature<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.sim.curvature.clone().into_pyarray(py)
+    }
+    #[getter]
+    fn number_density<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let n0 = self.sim.n0;
+        self.sim.number_density.iter().map(|v| v / n0).collect::<Vec<_>>().into_pyarray(py)
+    }
+    #[getter]
+    fn time(&self) -> f64 {
+        self.sim.time
+    }
+    #[getter]
+    fn step(&self) -> u64 {
+        self.sim.step
+    }
+
+    /// The last step's report (dt, pressure iterations, counts, time split).
+    fn last_report<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let r = &self.sim.last;
+        let d = PyDict::new(py);
+        d.set_item("dt", r.dt)?;
+        d.set_item("dt_limit", r.dt_limit)?;
+        d.set_item("pressure_iterations", r.pressure_iterations)?;
+        d.set_item("pressure_residual", r.pressure_residual)?;
+        d.set_item("surface", r.surface)?;
+        d.set_item("curvature_fallback", r.curvature_fallback)?;
+        d.set_item("active_walls", r.active_walls)?;
+        d.set_item("wall_guard", r.wall_guard)?;
+        d.set_item("quadratic", r.stencil.quadratic)?;
+        d.set_item("laplacian_fallback", r.stencil.laplacian_fallback)?;
+        d.set_item("linear_fallback", r.stencil.linear_fallback)?;
+        d.set_item("no_derivatives", r.stencil.no_derivatives)?;
+        d.set_item("mean_neighbours", r.stencil.mean_neighbours)?;
+        d.set_item("max_speed", r.max_speed)?;
+        Ok(d)
+    }
+
+    /// Accumulated seconds: stencils, surface (+curvature, body force), assembly, pressure
+    /// solve, update, and `run` altogether; total pressure iterations.
+    fn timings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (k, v) in ["stencils", "surface", "assembly", "pressure_solve", "update"].iter().zip(self.sim.totals) {
+            d.set_item(*k, v)?;
+        }
+        d.set_item("run", self.run_seconds)?;
+        d.set_item("pressure_iterations", self.sim.total_pressure_iterations)?;
+        d.set_item("steps", self.sim.step)?;
+        Ok(d)
+    }
+
+    /// State for a checkpoint (positions, velocities, pressure, time, step).
+    fn get_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.sim.state();
+        let d = PyDict::new(py);
+        d.set_item("x", out3(py, s.x))?;
+        d.set_item("u", out3(py, s.u))?;
+        d.set_item("p", s.p.into_pyarray(py))?;
+        d.set_item("time", s.time)?;
+        d.set_item("step", s.step)?;
+        d.set_item("run_seconds", self.run_seconds)?;
+        Ok(d)
+    }
+    fn set_state(&mut self, state: &Bound<'_, PyDict>) -> PyResult<()> {
+        let get = |k: &str| state.get_item(k)?.ok_or_else(|| PyValueError::new_err(format!("invalid state: missing '{k}'")));
+        let x: PyReadonlyArray2<f64> = get("x")?.extract()?;
+        let u: PyReadonlyArray2<f64> = get("u")?.extract()?;
+        let p: PyReadonlyArray1<f64> = get("p")?.extract()?;
+        let s = fl::FluidState { x: rows3("x", &x)?, u: rows3("u", &u)?, p: p.as_array().to_vec(), time: get("time")?.extract()?, step: get("step")?.extract()? };
+        self.run_seconds = get("run_seconds")?.extract()?;
+        self.sim.set_state(s).map_err(to_py)
+    }
+}

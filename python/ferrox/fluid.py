@@ -1,0 +1,308 @@
+"""Incompressible free-surface fluid by the weighted-least-squares meshfree method (WLSM,
+thesis Sec. 2.1): particles carry velocity and pressure; derivatives come from local weighted
+quadratic fits; a semi-implicit projection (corrected eqs. 2.4-2.6) with the pressure Poisson
+equation solved by BiCGStab(2), P = gamma * kappa on the free surface, and wall particles
+carrying the generalized wall pressure of Adami et al. (2012).
+
+SI units: positions [m], velocities [m/s], density [kg/m^3], viscosity (dynamic) [Pa s],
+surface tension [N/m], pressure [Pa]. The time loop runs in Rust (``ferrox._core.FluidSim``)
+with the GIL released.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import _core
+from ._validate import points as _points
+from ._validate import scalar as _scalar
+from ._validate import vec3 as _vec3
+
+SolverError = _core.SolverError
+
+FLUID, WALL = 0, 1
+
+
+@dataclass(frozen=True)
+class WallParticles:
+    """Fixed wall particles and the unit normal of their wall (pointing into the fluid)."""
+
+    positions: np.ndarray
+    normals: np.ndarray
+
+    def __post_init__(self):
+        x, _ = _points("walls.positions", self.positions)
+        nrm, _ = _points("walls.normals", self.normals)
+        if len(x) != len(nrm):
+            raise ValueError(f"invalid walls.normals: {len(nrm)} rows, expected one per wall particle ({len(x)})")
+        ln = np.linalg.norm(nrm, axis=1)
+        if len(ln) and np.abs(ln - 1.0).max() > 1e-6:
+            raise ValueError("invalid walls.normals: every row must be a unit vector")
+        object.__setattr__(self, "positions", x)
+        object.__setattr__(self, "normals", nrm)
+
+    def __add__(self, other: "WallParticles") -> "WallParticles":
+        return WallParticles(np.vstack([self.positions, other.positions]), np.vstack([self.normals, other.normals]))
+
+    def __len__(self):
+        return len(self.positions)
+
+
+def _lattice(lo, hi, spacing):
+    """Cell centres lo + (i + 1/2) h of the lattice filling [lo, hi]."""
+    n = np.maximum(np.round((hi - lo) / spacing).astype(int), 0)
+    axes = [lo[d] + (np.arange(n[d]) + 0.5) * spacing for d in range(3)]
+    g = np.meshgrid(*axes, indexing="ij")
+    return np.stack([a.ravel() for a in g], axis=1)
+
+
+def fluid_block(lo, hi, spacing: float) -> np.ndarray:
+    """Fluid particles on the cubic lattice of the box [lo, hi] (cell centres) [m]."""
+    lo = _vec3("lo", lo)
+    hi = _vec3("hi", hi)
+    _scalar("spacing", spacing, lo=0.0, lo_open=True)
+    if np.any(hi <= lo):
+        raise ValueError(f"invalid block: hi {hi.tolist()} must exceed lo {lo.tolist()} in every axis")
+    return _lattice(lo, hi, spacing)
+
+
+def default_wall_layers(radius_factor: float) -> int:
+    """Layers of wall particles so that fluid next to a wall has a full neighbourhood."""
+    return int(math.ceil(radius_factor))
+
+
+def box_walls(lo, hi, spacing: float, layers: int = 3, top: float | None = None, lid: bool = False) -> WallParticles:
+    """Wall particles around the box [lo, hi] (the fluid domain): floor and four sides, up to
+    ``top`` (default hi_z), and a lid when ``lid``. ``layers`` wall layers of ``spacing``."""
+    lo = _vec3("lo", lo)
+    hi = _vec3("hi", hi)
+    _scalar("spacing", spacing, lo=0.0, lo_open=True)
+    if int(layers) < 1:
+        raise ValueError(f"invalid layers = {layers}: at least 1")
+    top = hi[2] if top is None else float(top)
+    inner_hi = hi.copy()
+    inner_hi[2] = top
+    if lid:
+        inner_hi[2] = hi[2]
+    pad = layers * spacing
+    outer_lo = lo - pad
+    outer_hi = inner_hi + pad
+    if not lid:
+        outer_hi[2] = top
+    pts = _lattice(outer_lo, outer_hi, spacing)
+    inside = np.all((pts > lo) & (pts < inner_hi), axis=1)
+    pts = pts[~inside]
+    d = np.clip(pts, lo, inner_hi) - pts
+    ln = np.linalg.norm(d, axis=1)
+    return WallParticles(pts, d / ln[:, None])
+
+
+def cylinder_walls(center, radius: float, height: float, spacing: float, layers: int = 3) -> WallParticles:
+    """Wall particles of an open cylindrical container (axis z) whose inside is the disk of
+    ``radius`` around ``center`` (the bottom centre) up to ``height``: floor and side."""
+    c = _vec3("center", center)
+    _scalar("radius", radius, lo=0.0, lo_open=True)
+    _scalar("height", height, lo=0.0, lo_open=True)
+    _scalar("spacing", spacing, lo=0.0, lo_open=True)
+    pad = layers * spacing
+    lo = c + np.array([-radius - pad, -radius - pad, -pad])
+    hi = c + np.array([radius + pad, radius + pad, height])
+    # a lattice aligned with the centre so fluid and walls interleave
+    pts = _lattice(lo, hi, spacing)
+    rel = pts - c
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    inside = (r < radius) & (rel[:, 2] > 0.0)
+    keep = ~inside & (r < radius + pad)
+    pts, rel, r = pts[keep], rel[keep], r[keep]
+    # normal: toward the nearest point of the inside (clamp r to radius, z to >= 0)
+    scale = np.where(r > radius, radius / np.maximum(r, 1e-300), 1.0)
+    near = np.stack([rel[:, 0] * scale, rel[:, 1] * scale, np.maximum(rel[:, 2], 0.0)], axis=1)
+    d = near - rel
+    ln = np.linalg.norm(d, axis=1)
+    return WallParticles(pts, d / ln[:, None])
+
+
+def cylinder_fluid(center, radius: float, depth: float, spacing: float) -> np.ndarray:
+    """Fluid particles filling the cylinder of ``radius`` to ``depth`` above ``center``, on the
+    lattice of :func:`cylinder_walls`."""
+    c = _vec3("center", center)
+    pts = _lattice(c + np.array([-radius, -radius, 0.0]), c + np.array([radius, radius, depth]), spacing)
+    rel = pts - c
+    return pts[np.hypot(rel[:, 0], rel[:, 1]) < radius]
+
+
+def droplet(radius: float, spacing: float, center=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """A sphere of particles on concentric shells of radius (k + 1/2) h, each a Fibonacci
+    sphere with about area / h^2 points: a smooth surface (a lattice-cut sphere is a
+    staircase, whose local curvature is noise)."""
+    _scalar("radius", radius, lo=0.0, lo_open=True)
+    _scalar("spacing", spacing, lo=0.0, lo_open=True)
+    c = _vec3("center", center)
+    n_shells = int(round(radius / spacing))
+    if n_shells < 2:
+        raise ValueError(f"invalid radius = {radius}: at least 2 spacings")
+    pts = [np.zeros((1, 3))]
+    golden = math.pi * (3.0 - math.sqrt(5.0))
+    for k in range(n_shells):
+        r = spacing if k == 0 else (k + 0.5) * spacing
+        m = max(1, int(round(4.0 * math.pi * r * r / spacing ** 2)))
+        q = np.arange(m)
+        z = 1.0 - 2.0 * (q + 0.5) / m
+        rr = np.sqrt(1.0 - z * z)
+        th = golden * q + 0.7 * k
+        pts.append(np.stack([r * rr * np.cos(th), r * rr * np.sin(th), r * z], axis=1))
+    return np.vstack(pts) + c
+
+
+class FluidSimulation:
+    """A WLSM incompressible free-surface fluid with wall particles.
+
+    ``fluid``: (n, 3) fluid particle positions [m]; ``walls``: :class:`WallParticles` (or
+    None); ``spacing``: the initial particle spacing h [m]; ``radius_factor``: influence
+    radius R / h; ``dt``: a fixed step [s] or ``"adaptive"`` (CFL ``cfl``, viscous and
+    capillary limits, at most ``dt_max``); ``pressure_tolerance``: BiCGStab(2) relative
+    residual; ``bounds``: a fluid particle leaving this box stops the run (default: the
+    particles' box grown by 10 influence radii).
+    """
+
+    def __init__(self, fluid, walls: WallParticles | None = None, *, spacing: float, density: float = 1000.0,
+                 viscosity: float = 1e-3, surface_tension: float = 0.0, gravity=(0.0, 0.0, -9.81),
+                 velocities=None, radius_factor: float = 2.6, surface_threshold: float = 0.97,
+                 dt="adaptive", cfl: float = 0.2, dt_max: float = 1e-3, pressure_tolerance: float = 1e-8,
+                 max_pressure_iterations: int = 20000, shifting: float = 0.0, bounds=None):
+        xf, _ = _points("fluid", fluid)
+        if len(xf) == 0:
+            raise ValueError("invalid fluid: no particles")
+        _scalar("spacing", spacing, lo=0.0, lo_open=True)
+        walls = walls if walls is not None else WallParticles(np.zeros((0, 3)), np.zeros((0, 3)))
+        if not isinstance(walls, WallParticles):
+            raise ValueError("invalid walls: expected WallParticles (e.g. ferrox.box_walls(...))")
+        if velocities is None:
+            vf = np.zeros_like(xf)
+        else:
+            vf, _ = _points("velocities", velocities)
+            if len(vf) != len(xf):
+                raise ValueError(f"invalid velocities: {len(vf)} rows, expected one per fluid particle ({len(xf)})")
+        if isinstance(dt, str):
+            if dt != "adaptive":
+                raise ValueError(f"invalid dt = {dt!r}: a number [s] or 'adaptive'")
+            dt_fixed = 0.0
+        else:
+            dt_fixed = _scalar("dt", dt, lo=0.0, lo_open=True)
+        self.n_fluid = len(xf)
+        x = np.vstack([xf, walls.positions])
+        v = np.vstack([vf, np.zeros_like(walls.positions)])
+        kind = np.concatenate([np.zeros(len(xf), np.uint8), np.ones(len(walls), np.uint8)])
+        nrm = np.vstack([np.zeros_like(xf), walls.normals])
+        if bounds is None:
+            grow = 10.0 * radius_factor * spacing
+            lo, hi = x.min(axis=0) - grow, x.max(axis=0) + grow
+        else:
+            lo, hi = _vec3("bounds[0]", bounds[0]), _vec3("bounds[1]", bounds[1])
+        self.spacing = float(spacing)
+        self.density = float(density)
+        self._sim = _core.FluidSim(
+            np.ascontiguousarray(x), np.ascontiguousarray(v), kind, np.ascontiguousarray(nrm), float(density),
+            float(viscosity), float(surface_tension), _vec3("gravity", gravity), float(spacing), float(radius_factor),
+            float(surface_threshold), dt_fixed, float(cfl), 0.125, 0.5, float(dt_max), float(pressure_tolerance),
+            int(max_pressure_iterations), 2, float(shifting), lo, hi)
+
+    def run(self, steps: int | None = None, until: float | None = None, check_every: int = 10) -> int:
+        """Advances ``steps`` steps and/or until time ``until`` [s]; returns the steps taken.
+        On an instability (NaN, a particle leaving the bounds, a pressure solve that does not
+        converge) raises :class:`SolverError` with the state put back to the last good step."""
+        if steps is None and until is None:
+            raise ValueError("invalid run: give steps and/or until")
+        if steps is not None and int(steps) < 0:
+            raise ValueError(f"invalid steps = {steps}: >= 0")
+        if until is not None:
+            _scalar("until", until, lo=0.0)
+        n = int(steps) if steps is not None else 2 ** 62
+        return self._sim.run(n, None if until is None else float(until), int(check_every))
+
+    # -- state (fluid particles first, then walls, as built)
+    @property
+    def positions(self) -> np.ndarray:
+        """Fluid particle positions [m]."""
+        return self._sim.positions[: self.n_fluid]
+
+    @property
+    def velocities(self) -> np.ndarray:
+        return self._sim.velocities[: self.n_fluid]
+
+    @property
+    def pressure(self) -> np.ndarray:
+        """Fluid particle pressure [Pa] (gauge: 0 is the ambient)."""
+        return self._sim.pressure[: self.n_fluid]
+
+    @property
+    def wall_pressure(self) -> np.ndarray:
+        return self._sim.pressure[self.n_fluid:]
+
+    @property
+    def wall_positions(self) -> np.ndarray:
+        return self._sim.positions[self.n_fluid:]
+
+    @property
+    def surface(self) -> np.ndarray:
+        """True for fluid particles on the free surface (last step)."""
+        return self._sim.surface[: self.n_fluid]
+
+    @property
+    def curvature(self) -> np.ndarray:
+        """Total curvature kappa [1/m] at surface particles (last step)."""
+        return self._sim.curvature[: self.n_fluid]
+
+    @property
+    def number_density(self) -> np.ndarray:
+        """Number density over the lattice reference n / n0 (last step)."""
+        return self._sim.number_density[: self.n_fluid]
+
+    @property
+    def time(self) -> float:
+        return self._sim.time
+
+    @property
+    def step(self) -> int:
+        return self._sim.step
+
+    def last_report(self) -> dict:
+        """The last step: dt, pressure iterations and residual, counts of surface particles,
+        fallbacks (linear fits, MPS Laplacians, curvature), wall guard activations."""
+        return self._sim.last_report()
+
+    def timings(self) -> dict:
+        """Accumulated seconds per phase (stencils, surface, assembly, pressure_solve, update)."""
+        return self._sim.timings()
+
+    def kinetic_energy(self) -> float:
+        v = self.velocities
+        return 0.5 * self.density * self.spacing ** 3 * float((v * v).sum())
+
+    # -- checkpoints
+    _SCALARS = {"time": float, "step": int, "run_seconds": float}
+
+    def save_checkpoint(self, path, meta: dict | None = None) -> Path:
+        """Writes the state (positions, velocities, pressure, time) and ``meta`` to ``path``
+        (.npz) atomically; :meth:`load_checkpoint` on a simulation built the same way
+        continues bit for bit."""
+        from .io.atomic import atomic_path
+        st = self._sim.get_state()
+        st["meta_json"] = np.array(json.dumps(meta or {}))
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, **st)
+        return Path(path)
+
+    def load_checkpoint(self, path) -> dict:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: (self._SCALARS[k](z[k][()]) if k in self._SCALARS else np.ascontiguousarray(z[k]))
+                 for k in z.files if k != "meta_json"}
+            meta = json.loads(str(z["meta_json"][()]))
+        self._sim.set_state(d)
+        return meta

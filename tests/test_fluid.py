@@ -1,0 +1,106 @@
+"""WLSM fluid through the Python API: hydrostatics, Laplace pressure, checkpoints, bad input,
+a clean stop on instability. (Operator orders and exactness: crates/ferrox-fluid tests.)"""
+
+import numpy as np
+import pytest
+
+import ferrox as fx
+
+H = 0.01
+LO, HI = (0.0, 0.0, 0.0), (0.06, 0.06, 0.12)
+
+
+def tank(**kw):
+    x = fx.fluid_block(LO, HI, H)
+    w = fx.box_walls(LO, HI, H, layers=3, top=HI[2] + 2 * H)
+    return x, fx.FluidSimulation(x, w, spacing=H, dt=2e-3, **kw)
+
+
+def test_hydrostatic_tank_pressure_and_rest():
+    # lattice at rest: rho g depth (depth from the surface particles' layer, where P = 0 is
+    # imposed) to round-off, no spurious velocity: the wall rows and the split divergence make
+    # hydrostatics exact on a lattice (Rust test of the same at 0.5 s)
+    x, sim = tank()
+    sim.run(until=0.2)
+    zs = x[:, 2].max()
+    exact = 1000.0 * 9.81 * (zs - sim.positions[:, 2])
+    assert np.abs(sim.pressure - exact).max() < 1e-6 * 1000.0 * 9.81 * zs
+    assert np.abs(sim.velocities).max() < 1e-9
+    rep = sim.last_report()
+    assert rep["surface"] == 36  # the top layer, 6 x 6
+    assert rep["no_derivatives"] == 0
+
+
+def test_droplet_laplace_pressure():
+    h = 1e-4
+    d = fx.droplet(8 * h, h)
+    sim = fx.FluidSimulation(d, None, spacing=h, surface_tension=0.07, gravity=(0, 0, 0))
+    sim.run(steps=1)
+    r_eq = (3 * len(d) / (4 * np.pi)) ** (1 / 3) * h
+    p_in = sim.pressure[~sim.surface].mean()
+    # Young-Laplace 2 gamma / R; 5 % is the issue's tolerance (measured +1.6 % at R = 8 h)
+    assert abs(p_in / (2 * 0.07 / r_eq) - 1) < 0.05
+    kappa = sim.curvature[sim.surface]
+    assert abs(kappa.mean() * r_eq / 2 - 1) < 0.05
+
+
+def test_checkpoint_continues_bit_for_bit(tmp_path):
+    # a sloshing start (tilted velocity field) so the state is not trivial
+    x = fx.fluid_block(LO, HI, H)
+    v = np.zeros_like(x)
+    v[:, 0] = 0.05 * (x[:, 2] / HI[2])
+    w = fx.box_walls(LO, HI, H, layers=3, top=HI[2] + 2 * H)
+    a = fx.FluidSimulation(x, w, spacing=H, velocities=v, dt=1e-3)
+    a.run(steps=10)
+    a.save_checkpoint(tmp_path / "c.npz", meta={"k": 1})
+    a.run(steps=10)
+    b = fx.FluidSimulation(x, w, spacing=H, velocities=v, dt=1e-3)
+    assert b.load_checkpoint(tmp_path / "c.npz") == {"k": 1}
+    b.run(steps=10)
+    assert b.step == a.step == 20
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.pressure, b.pressure)
+
+
+def test_instability_stops_with_the_last_good_state():
+    # a time step far beyond the CFL limit for a fast jet: particles leave the bounds
+    x = fx.fluid_block(LO, HI, H)
+    v = np.zeros_like(x)
+    v[:, 0] = 50.0
+    sim = fx.FluidSimulation(x, None, spacing=H, velocities=v, dt=5e-3,
+                             bounds=((-0.05, -0.05, -0.05), (0.2, 0.2, 0.2)))
+    with pytest.raises(fx.SolverError, match="left the bounds.*last good step 0"):
+        sim.run(steps=5, check_every=1)
+    assert sim.step == 0
+    assert np.array_equal(sim.positions, x)
+
+
+@pytest.mark.parametrize("kw, field", [
+    ({"spacing": -1.0}, "spacing"),
+    ({"radius_factor": 1.5}, "radius_factor"),
+    ({"viscosity": -1.0}, "viscosity"),
+    ({"dt": "fast"}, "dt"),
+    ({"cfl": 2.0}, "cfl"),
+    ({"surface_threshold": 1.2}, "surface_threshold"),
+])
+def test_bad_input_names_the_field(kw, field):
+    x = fx.fluid_block(LO, HI, H)
+    args = {"spacing": H, **kw}
+    with pytest.raises(ValueError, match=field):
+        fx.FluidSimulation(x, None, **args)
+
+
+def test_wall_builders():
+    w = fx.box_walls(LO, HI, H, layers=2)
+    # two layers around a 6 x 6 floor and sides up to the fluid top
+    assert len(w) == (10 * 10 * 2) + (10 * 10 - 36) * 12
+    assert np.allclose(np.linalg.norm(w.normals, axis=1), 1.0)
+    floor = w.positions[:, 2] < 0
+    inner = floor & np.all((w.positions[:, :2] > 0) & (w.positions[:, :2] < 0.06), axis=1)
+    assert np.allclose(w.normals[inner], [0, 0, 1])
+    c = fx.cylinder_walls((0, 0, 0), 0.02, 0.01, 0.002, layers=3)
+    r = np.hypot(c.positions[:, 0], c.positions[:, 1])
+    side = (c.positions[:, 2] > 0)
+    assert np.all(r[side] >= 0.02) and np.all(r < 0.02 + 3 * 0.002)
+    with pytest.raises(ValueError, match="normals"):
+        fx.WallParticles(np.zeros((2, 3)), np.ones((2, 3)))
