@@ -104,3 +104,27 @@ def test_wall_builders():
     assert np.all(r[side] >= 0.02) and np.all(r < 0.02 + 3 * 0.002)
     with pytest.raises(ValueError, match="normals"):
         fx.WallParticles(np.zeros((2, 3)), np.ones((2, 3)))
+
+
+def test_oscillating_droplet_period_vs_lamb():
+    # n = 2 mode started by the divergence-free velocity u = A (-x, -y, 2z), no gravity;
+    # Lamb (Hydrodynamics, sec. 275): omega^2 = n (n - 1) (n + 2) gamma / (rho R^3). The
+    # deformation <z^2> - (<x^2> + <y^2>) / 2 is fitted by C exp(-b t) sin(w t + phi) over two
+    # periods. Tolerance 5 % (the issue's); measured -3.4 % at R = 8 h.
+    from scipy.optimize import curve_fit
+    h, gamma, rho, amp = 1e-4, 0.07, 1000.0, 20.0
+    d = fx.droplet(8 * h, h)
+    u = amp * np.stack([-d[:, 0], -d[:, 1], 2 * d[:, 2]], axis=1)
+    r_eq = (3 * len(d) / (4 * np.pi)) ** (1 / 3) * h
+    omega = np.sqrt(8 * gamma / (rho * r_eq ** 3))
+    sim = fx.FluidSimulation(d, None, spacing=h, velocities=u, surface_tension=gamma, gravity=(0, 0, 0),
+                             viscosity=1e-3, dt_max=1e-4)
+    ts, qs = [0.0], [0.0]
+    while sim.time < 2 * 2 * np.pi / omega:
+        sim.run(steps=4)
+        x = sim.positions - sim.positions.mean(axis=0)
+        ts.append(sim.time)
+        qs.append((x[:, 2] ** 2).mean() - 0.5 * ((x[:, 0] ** 2).mean() + (x[:, 1] ** 2).mean()))
+    f = lambda t, c, b, w, ph: c * np.exp(-b * t) * np.sin(w * t + ph)  # noqa: E731
+    p, _ = curve_fit(f, np.array(ts), np.array(qs), p0=[max(qs), 5.0, omega, 0.0])
+    assert abs(omega / p[2] - 1) < 0.05

@@ -146,10 +146,10 @@ def droplet(radius: float, spacing: float, center=(0.0, 0.0, 0.0)) -> np.ndarray
     n_shells = int(round(radius / spacing))
     if n_shells < 2:
         raise ValueError(f"invalid radius = {radius}: at least 2 spacings")
-    pts = [np.zeros((1, 3))]
+    pts = []
     golden = math.pi * (3.0 - math.sqrt(5.0))
     for k in range(n_shells):
-        r = spacing if k == 0 else (k + 0.5) * spacing
+        r = (k + 0.5) * spacing
         m = max(1, int(round(4.0 * math.pi * r * r / spacing ** 2)))
         q = np.arange(m)
         z = 1.0 - 2.0 * (q + 0.5) / m
@@ -166,7 +166,9 @@ class FluidSimulation:
     None); ``spacing``: the initial particle spacing h [m]; ``radius_factor``: influence
     radius R / h; ``dt``: a fixed step [s] or ``"adaptive"`` (CFL ``cfl``, viscous and
     capillary limits, at most ``dt_max``); ``pressure_tolerance``: BiCGStab(2) relative
-    residual; ``bounds``: a fluid particle leaving this box stops the run (default: the
+    residual; ``density_correction``: relaxation beta of the one-sided number-density term in
+    the pressure source (0 turns it off); ``shifting``: particle shifting coefficient (0 = off);
+    ``bounds``: a fluid particle leaving this box stops the run (default: the
     particles' box grown by 10 influence radii).
     """
 
@@ -174,7 +176,8 @@ class FluidSimulation:
                  viscosity: float = 1e-3, surface_tension: float = 0.0, gravity=(0.0, 0.0, -9.81),
                  velocities=None, radius_factor: float = 2.6, surface_threshold: float = 0.97,
                  dt="adaptive", cfl: float = 0.2, dt_max: float = 1e-3, pressure_tolerance: float = 1e-8,
-                 max_pressure_iterations: int = 20000, shifting: float = 0.0, bounds=None):
+                 max_pressure_iterations: int = 20000, shifting: float = 0.0, density_correction: float = 0.05,
+                 bounds=None):
         xf, _ = _points("fluid", fluid)
         if len(xf) == 0:
             raise ValueError("invalid fluid: no particles")
@@ -210,7 +213,7 @@ class FluidSimulation:
             np.ascontiguousarray(x), np.ascontiguousarray(v), kind, np.ascontiguousarray(nrm), float(density),
             float(viscosity), float(surface_tension), _vec3("gravity", gravity), float(spacing), float(radius_factor),
             float(surface_threshold), dt_fixed, float(cfl), 0.125, 0.5, float(dt_max), float(pressure_tolerance),
-            int(max_pressure_iterations), 2, float(shifting), lo, hi)
+            int(max_pressure_iterations), 2, float(shifting), float(density_correction), lo, hi)
 
     def run(self, steps: int | None = None, until: float | None = None, check_every: int = 10) -> int:
         """Advances ``steps`` steps and/or until time ``until`` [s]; returns the steps taken.

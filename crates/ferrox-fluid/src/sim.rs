@@ -11,7 +11,20 @@
 //!    which imposes dP/dn = (rho g + f) . n for a wall at rest and makes hydrostatics exact;
 //!    all of it one sparse non-symmetric system solved by BiCGStab(2) with Jacobi
 //!    preconditioning, warm-started from the last pressure;
-//! 4. correction u = u* - (dt / rho) grad P (corrected 2.6); move x += dt u;
+//!    plus a compression correction -beta (rho / dt^2) max(n_i / n0 - 1 - eps, 0) (the number-density
+//!    source of MPS, Koshizuka & Oka 1996, one-sided; Tanaka & Masunaga, J. Comput. Phys. 229,
+//!    2010, mix the two sources the same way): the velocity-divergence source alone lets
+//!    compression accumulate where the flow is squeezed against a wall (n / n0 reached 1.5 under
+//!    a surge front, with the pressure there negative); only compression is corrected, since a
+//!    number-density deficit is what every particle near a free surface has; and only beyond
+//!    eps = `COMPRESSION_TOLERANCE`, so that an irregular but uncompressed arrangement (a
+//!    jittered lattice reaches n / n0 = 1.06) gets no pressure from it;
+//! 4. correction u = u* - (dt / rho) grad P (corrected 2.6) with the pressure gradient from
+//!    the linear (first-order) weighted fit at every particle; move x += dt u. The quadratic
+//!    fit's gradient in the correction made the projection unstable: a floating blob of jittered
+//!    particles at rest gained kinetic energy every step (7x the speed in 1000 steps, growing
+//!    in the layer under the surface, the same per step whatever dt), with the linear gradient
+//!    it does not (docs/validation.md);
 //! 5. optional particle shifting (Lind et al., J. Comput. Phys. 231, 2012): dr = -D grad C with
 //!    C = n / n0 and D = A * spacing * max|u| * dt, normal part removed at the free surface,
 //!    capped at 0.1 spacing; off unless `shifting > 0`.
@@ -35,6 +48,9 @@ pub const WALL_GUARD: f64 = 0.25;
 /// influence radius, the floor under a surge front took the pressure of the deep fluid behind
 /// it and drove the front forward).
 pub const WALL_PRESSURE_RADIUS: f64 = 2.1;
+
+/// Compression n / n0 - 1 tolerated before the number-density correction acts.
+pub const COMPRESSION_TOLERANCE: f64 = 0.08;
 
 pub const FLUID: u8 = 0;
 pub const WALL: u8 = 1;
@@ -66,6 +82,8 @@ pub struct FluidParams {
     pub pressure: BicgstabOptions,
     /// Shifting coefficient A (0 = off).
     pub shifting: f64,
+    /// Relaxation beta of the compression correction in the pressure source (0 = off).
+    pub density_correction: f64,
     /// A fluid particle outside this box stops the run [m].
     pub bounds: (Vec3, Vec3),
 }
@@ -107,6 +125,9 @@ impl FluidParams {
             }
         }
         self.pressure.validate()?;
+        if !(self.density_correction.is_finite() && self.density_correction >= 0.0 && self.density_correction <= 0.5) {
+            return Err(FerroxError::invalid("density_correction", self.density_correction, "0 <= beta <= 0.5 (0 = off)"));
+        }
         if !(self.shifting.is_finite() && self.shifting >= 0.0 && self.shifting <= 10.0) {
             return Err(FerroxError::invalid("shifting", self.shifting, "0 <= A <= 10 (0 = off)"));
         }
@@ -402,13 +423,35 @@ impl FluidSim {
             }
         }
         let wall_radius = WALL_PRESSURE_RADIUS * prm.spacing;
+        let beta_n = prm.density_correction;
         rep.active_walls = unknowns.iter().filter(|&&i| !fluid[i]).count();
         let mut pfix = vec![0.0; n];
-        for i in 0..n {
-            if dirichlet[i] {
-                pfix[i] = prm.surface_tension * kappa[i];
-            }
-        }
+        // dynamic condition on the free surface: P = gamma kappa + 2 mu n . (grad u) . n (the
+        // viscous normal stress; the thesis's 2.31 keeps the capillary part only, which leaves
+        // an irrotational motion such as a drop's oscillation undamped)
+        let mu = prm.viscosity;
+        let ucomp: [Vec<f64>; 3] = std::array::from_fn(|c| self.u.iter().map(|v| v[c]).collect());
+        let pf: Vec<f64> = (0..n)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                if !dirichlet[i] {
+                    return 0.0;
+                }
+                let mut pv = prm.surface_tension * kappa[i];
+                if mu > 0.0 && info.surface[i] {
+                    let nrm = info.normal[i];
+                    let mut dnn = 0.0;
+                    for (c, uc) in ucomp.iter().enumerate() {
+                        let gc = st.linear_gradient(&self.x, i, uc);
+                        dnn += nrm[c] * dot(gc, nrm);
+                    }
+                    pv += 2.0 * mu * dnn;
+                }
+                pv
+            })
+            .collect();
+        pfix.copy_from_slice(&pf);
         let rows: Vec<(Vec<(u32, f64)>, f64)> = unknowns
             .par_iter()
             .with_min_len(128)
@@ -417,7 +460,8 @@ impl FluidSim {
                 let mut diag = 0.0;
                 let mut rhs;
                 if fluid[i] {
-                    rhs = rho / dt * st.divergence(i, &u_div) + rho * st.divergence(i, &acc_ext);
+                    rhs = rho / dt * st.divergence(i, &u_div) + rho * st.divergence(i, &acc_ext)
+                        - beta_n * rho / (dt * dt) * ((info.number_density[i] - self.n0) / self.n0 - COMPRESSION_TOLERANCE).max(0.0);
                     for k in st.range(i) {
                         let j = st.nbr[k] as usize;
                         let c = st.lap[k];
@@ -507,7 +551,7 @@ impl FluidSim {
         let mut unew = ustar;
         unew.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, ui)| {
             if fluid[i] {
-                let gp = if dirichlet[i] { st.linear_gradient(&self.x, i, &p) } else { st.gradient(i, &p) };
+                let gp = st.linear_gradient(&self.x, i, &p);
                 for c in 0..3 {
                     ui[c] -= dt / rho * gp[c];
                 }

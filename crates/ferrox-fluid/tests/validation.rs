@@ -24,6 +24,7 @@ fn params(h: f64, gamma: f64, g: f64) -> FluidParams {
         timestep: TimeStep::Adaptive { cfl: 0.2, viscous: 0.125, capillary: 0.5, max: 2e-3 },
         pressure: BicgstabOptions { tolerance: 1e-10, max_iterations: 20000, ell: 2 },
         shifting: 0.0,
+        density_correction: 0.05,
         bounds: ([-1.0; 3], [1.0; 3]),
     }
 }
@@ -134,9 +135,9 @@ fn hydrostatic_tank_on_a_lattice() {
 
 /// Particles of a sphere on concentric shells (radius (k + 1/2) h, Fibonacci points).
 pub fn shell_droplet(radius_in_h: usize, h: f64) -> Vec<Vec3> {
-    let mut x = vec![[0.0; 3]];
+    let mut x = vec![];
     for k in 0..radius_in_h {
-        let r = if k == 0 { h } else { (k as f64 + 0.5) * h };
+        let r = (k as f64 + 0.5) * h;
         let np = (4.0 * std::f64::consts::PI * r * r / (h * h)).round().max(1.0) as usize;
         let ga = std::f64::consts::PI * (3.0 - 5f64.sqrt());
         for q in 0..np {
