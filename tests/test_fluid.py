@@ -10,25 +10,39 @@ H = 0.01
 LO, HI = (0.0, 0.0, 0.0), (0.06, 0.06, 0.12)
 
 
-def tank(**kw):
+def tank(top=HI[2], **kw):
     x = fx.fluid_block(LO, HI, H)
-    w = fx.box_walls(LO, HI, H, layers=3, top=HI[2] + 2 * H)
+    w = fx.box_walls(LO, HI, H, layers=3, top=top)
     return x, fx.FluidSimulation(x, w, spacing=H, dt=2e-3, **kw)
 
 
 def test_hydrostatic_tank_pressure_and_rest():
-    # lattice at rest: rho g depth (depth from the surface particles' layer, where P = 0 is
-    # imposed) to round-off, no spurious velocity: the wall rows and the split divergence make
-    # hydrostatics exact on a lattice (Rust test of the same at 0.5 s)
+    # lattice at rest: rho g depth (below the free surface, half a spacing above the top layer)
+    # to round-off, no spurious velocity: the wall rows, the split divergence and the surface
+    # condition make hydrostatics exact on a lattice (Rust test of the same at 0.5 s)
     x, sim = tank()
     sim.run(until=0.2)
-    zs = x[:, 2].max()
+    zs = x[:, 2].max() + H / 2
     exact = 1000.0 * 9.81 * (zs - sim.positions[:, 2])
     assert np.abs(sim.pressure - exact).max() < 1e-6 * 1000.0 * 9.81 * zs
     assert np.abs(sim.velocities).max() < 1e-9
     rep = sim.last_report()
     assert rep["surface"] == 36  # the top layer, 6 x 6
     assert rep["no_derivatives"] == 0
+
+
+def test_hydrostatic_tank_with_walls_above_the_surface():
+    # walls rising two spacings above the fluid tilt the surface normal at the wall (the
+    # normal counts walls as filled space), and with it where the surface condition sits:
+    # no longer exact, but within the issue's 1 % of rho g depth after 1 s; spurious motion
+    # (a slow slosh at the corners, 2.2 mm/s at 1 s, 7 mm/s at 3 s: docs/validation.md) under
+    # 1 % of the gravity-wave speed of one spacing, sqrt(g h) = 0.31 m/s
+    x, sim = tank(top=HI[2] + 2 * H)
+    sim.run(until=1.0)
+    zs = x[:, 2].max() + H / 2
+    exact = 1000.0 * 9.81 * (zs - sim.positions[:, 2])
+    assert np.abs(sim.pressure - exact).max() < 0.01 * 1000.0 * 9.81 * zs
+    assert np.abs(sim.velocities).max() < 0.01 * np.sqrt(9.81 * H)
 
 
 def test_droplet_laplace_pressure():

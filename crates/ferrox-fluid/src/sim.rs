@@ -416,7 +416,7 @@ impl FluidSim {
         let mut idx = vec![u32::MAX; n];
         let mut unknowns: Vec<usize> = Vec::new();
         for i in 0..n {
-            let active = if fluid[i] { !dirichlet[i] } else { st.range(i).any(|k| fluid[st.nbr[k] as usize]) };
+            let active = if fluid[i] { !dirichlet[i] || info.surface[i] } else { st.range(i).any(|k| fluid[st.nbr[k] as usize]) };
             if active {
                 idx[i] = unknowns.len() as u32;
                 unknowns.push(i);
@@ -459,7 +459,29 @@ impl FluidSim {
                 let mut row: Vec<(u32, f64)> = Vec::with_capacity(st.range(i).len() + 1);
                 let mut diag = 0.0;
                 let mut rhs;
-                if fluid[i] {
+                if fluid[i] && dirichlet[i] {
+                    // the free surface lies half a spacing beyond the surface particle's centre:
+                    // the condition is imposed there, P_s + delta n . grad P_s = P_dir, with the
+                    // linear-fit gradient (an implicit row). With P_s = P_dir at the centre, as
+                    // in the thesis, the fluid is effectively half a spacing smaller on every free
+                    // side: the dam-break front ran 5-8 % further ahead of Martin & Moyce.
+                    let delta = 0.5 * prm.spacing;
+                    rhs = pfix[i];
+                    diag = 1.0;
+                    if let Some(cs) = st.linear_gradient_coefficients(&self.x, i) {
+                        let nrm = info.normal[i];
+                        for (c, k) in cs.iter().zip(st.range(i)) {
+                            let j = st.nbr[k] as usize;
+                            let v = delta * dot(*c, nrm);
+                            diag -= v;
+                            if idx[j] != u32::MAX {
+                                row.push((idx[j], v));
+                            } else {
+                                rhs -= v * pfix[j];
+                            }
+                        }
+                    }
+                } else if fluid[i] {
                     rhs = rho / dt * st.divergence(i, &u_div) + rho * st.divergence(i, &acc_ext)
                         - beta_n * rho / (dt * dt) * ((info.number_density[i] - self.n0) / self.n0 - COMPRESSION_TOLERANCE).max(0.0);
                     for k in st.range(i) {

@@ -404,6 +404,40 @@ impl Stencils {
         [b[0] / rad, b[1] / rad, b[2] / rad]
     }
 
+    /// The per-neighbour coefficient vectors of [`Stencils::linear_gradient`] (difference form:
+    /// grad f_i = sum_k c_k (f_nbr(k) - f_i)); None when the fit is not determined.
+    pub fn linear_gradient_coefficients(&self, x: &[Vec3], i: usize) -> Option<Vec<Vec3>> {
+        let rad = self.radius;
+        let mut a = [[0.0f64; 3]; 3];
+        let rel: Vec<Vec3> = self.range(i).map(|k| {
+            let d = sub(x[self.nbr[k] as usize], x[i]);
+            [d[0] / rad, d[1] / rad, d[2] / rad]
+        }).collect();
+        for (r, k) in rel.iter().zip(self.range(i)) {
+            for p in 0..3 {
+                for q in 0..3 {
+                    a[p][q] += self.w[k] * r[p] * r[q];
+                }
+            }
+        }
+        if rel.len() < MIN_LINEAR_NEIGHBOURS || !cholesky(&mut a, 3) {
+            return None;
+        }
+        let mut ys = [[0.0f64; 3]; 3];
+        for c in 0..3 {
+            ys[c][c] = 1.0;
+            chol_solve(&a, 3, &mut ys[c]);
+        }
+        Some(rel.iter().zip(self.range(i)).map(|(r, k)| {
+            let w = self.w[k] / rad;
+            [
+                w * (r[0] * ys[0][0] + r[1] * ys[0][1] + r[2] * ys[0][2]),
+                w * (r[0] * ys[1][0] + r[1] * ys[1][1] + r[2] * ys[1][2]),
+                w * (r[0] * ys[2][0] + r[1] * ys[2][1] + r[2] * ys[2][2]),
+            ]
+        }).collect())
+    }
+
     /// Laplacian of a scalar field at particle i.
     pub fn laplacian(&self, i: usize, f: &[f64]) -> f64 {
         self.range(i).map(|k| self.lap[k] * (f[self.nbr[k] as usize] - f[i])).sum()

@@ -106,9 +106,10 @@ fn tank(nx: i64, nz: i64, h: f64) -> (Vec<Vec3>, Vec<u8>, Vec<Vec3>) {
     (x, kind, nrm)
 }
 
-/// A tank at rest stays at rest and its pressure is rho g depth (depth from the surface
-/// particles' layer, where P = 0 is imposed): the wall condition and the split of the
-/// divergence make hydrostatics exact on a lattice, so the bounds are round-off sized.
+/// A tank at rest stays at rest and its pressure is rho g depth (depth below the free surface,
+/// half a spacing above the top particle layer): the wall condition, the split of the
+/// divergence and the surface condition make hydrostatics exact on a lattice, so the bounds are
+/// round-off sized.
 #[test]
 fn hydrostatic_tank_on_a_lattice() {
     let h = 0.01;
@@ -117,7 +118,7 @@ fn hydrostatic_tank_on_a_lattice() {
     let n = x.len();
     let mut sim = FluidSim::new(params(h, 0.0, 9.81), x, vec![[0.0; 3]; n], kind, nrm).unwrap();
     sim.run(250, None, 10, None).unwrap(); // 0.5 s at dt 2 ms
-    let zs = (nz as f64 - 0.5) * h;
+    let zs = nz as f64 * h;
     let (mut worst_p, mut worst_u) = (0.0f64, 0.0f64);
     for i in 0..n {
         if sim.kind[i] != FLUID {
