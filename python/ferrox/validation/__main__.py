@@ -20,7 +20,7 @@ import numpy as np
 import ferrox as fx
 from ferrox.io import write_text
 from ferrox.plot import line_plot
-from ferrox.validation import dem
+from ferrox.validation import dem, fluid
 from ferrox.validation import reference as ref
 
 
@@ -175,7 +175,8 @@ def main():
     parts = [("aharoni", aharoni), ("magpylib_fields", magpylib_fields), ("conductors", conductors),
              ("lattice_sphere", lambda: lattice_sphere(out)), ("thesis_check", lambda: thesis_check(out)),
              ("soft_iron", soft_iron), ("dem_restitution", dem.restitution_vs_resolution),
-             ("dem_energy", dem.energy_drift)]
+             ("dem_energy", dem.energy_drift), ("fluid_hydrostatic", fluid.hydrostatic),
+             ("fluid_droplets", fluid.droplets), ("fluid_dam_break", fluid.dam_break)]
     only = set(filter(None, a.only.split(",")))
     for name, fn in parts:
         if only and name not in only:
