@@ -50,6 +50,9 @@ def _cmd_run(args) -> int:
         if case.kind == "powder":
             from .powdercase import run_powder_case
             run_powder_case(case, out)
+        elif case.kind == "fluid":
+            from .fluidcase import run_fluid_case
+            run_fluid_case(case, out)
         else:
             from .fieldcase import run_field_case
             _print_files(run_field_case(case, out))
@@ -65,8 +68,11 @@ def _cmd_resume(args) -> int:
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if case.kind == "fluid":
+        from .fluidcase import run_fluid_case
+        return _guarded(lambda: run_fluid_case(case, run, resume=True))
     if case.kind != "powder":
-        print(f"error: {run} is a '{case.kind}' run; only powder runs have checkpoints", file=sys.stderr)
+        print(f"error: {run} is a '{case.kind}' run; only powder and fluid runs have checkpoints", file=sys.stderr)
         return 2
     from .powdercase import run_powder_case
     return _guarded(lambda: run_powder_case(case, run, resume=True))
@@ -145,9 +151,9 @@ def main(argv=None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     _case_command(sub, "field", "solve a magnetostatic case file; write CSV, VTK and PNG", "case file (TOML)",
                   "blocks.0.chi=999", _cmd_field)
-    _case_command(sub, "run", "run a case file (field or powder) or a built-in case into a run folder",
+    _case_command(sub, "run", "run a case file (field, powder or fluid) or a built-in case into a run folder",
                   "case file (TOML) or built-in case name (see `ferrox cases`)", "run.steps=2000", _cmd_run)
-    rs = sub.add_parser("resume", help="continue an interrupted powder run from its checkpoint")
+    rs = sub.add_parser("resume", help="continue an interrupted powder or fluid run from its checkpoint")
     rs.add_argument("run_dir", help="the run folder (holds case.resolved.toml and checkpoint.npz)")
     rs.set_defaults(fn=_cmd_resume)
     d = sub.add_parser("demo", help="run the built-in demo case (thesis Sec. 2.2.3)")

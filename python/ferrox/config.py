@@ -197,8 +197,8 @@ def parse_value(text: str):
 
 def load_case(source: str | Path | dict, overrides: list[str] | None = None, model=None):
     """Reads, overrides and validates a case. The schema is ``model``, or chosen by the
-    case's ``kind``: "field" (default, :class:`FieldCase`) or "powder"
-    (:class:`ferrox.powdercase.PowderCase`)."""
+    case's ``kind``: "field" (default, :class:`FieldCase`), "powder"
+    (:class:`ferrox.powdercase.PowderCase`) or "fluid" (:class:`ferrox.fluidcase.FluidCase`)."""
     if isinstance(source, dict):
         data, name = dict(source), "case"
     else:
@@ -224,10 +224,12 @@ def load_case(source: str | Path | dict, overrides: list[str] | None = None, mod
         kind = data.get("kind", "field")
         if kind == "powder":
             from .powdercase import PowderCase as model
+        elif kind == "fluid":
+            from .fluidcase import FluidCase as model
         elif kind == "field":
             model = FieldCase
         else:
-            raise CaseError(f"{name}: invalid kind = {kind!r}: expected 'field' or 'powder'")
+            raise CaseError(f"{name}: invalid kind = {kind!r}: expected 'field', 'powder' or 'fluid'")
     try:
         return model.model_validate(data)
     except ValidationError as e:

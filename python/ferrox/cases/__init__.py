@@ -47,6 +47,22 @@ def bonded_magnet():
     return _case_file("bonded_magnet")
 
 
-BUILTIN = {"thesis_check": thesis_check, "steel_balls": steel_balls, "bonded_magnet": bonded_magnet}
+def dam_break():
+    """3-D dam break vs Martin & Moyce 1952 (WLSM fluid, a / 10 resolution)."""
+    return _case_file("dam_break")
 
-__all__ = ["BUILTIN", "bonded_magnet", "steel_balls", "thesis_check"]
+
+def hydrostatic_tank():
+    """A tank of water at rest for 1 s: hydrostatic pressure (WLSM fluid)."""
+    return _case_file("hydrostatic_tank")
+
+
+def droplet():
+    """A free droplet oscillating in its n = 2 mode vs Lamb's period (WLSM fluid)."""
+    return _case_file("droplet")
+
+
+BUILTIN = {"thesis_check": thesis_check, "steel_balls": steel_balls, "bonded_magnet": bonded_magnet,
+           "dam_break": dam_break, "hydrostatic_tank": hydrostatic_tank, "droplet": droplet}
+
+__all__ = ["BUILTIN", "bonded_magnet", "dam_break", "droplet", "hydrostatic_tank", "steel_balls", "thesis_check"]

@@ -1,0 +1,87 @@
+"""Fluid cases through the CLI: small versions of the shipped case files, resume bit for bit,
+bad input refused before work starts."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ferrox.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_shipped_case_files_equal_the_builtins():
+    for name in ("dam_break", "hydrostatic_tank", "droplet"):
+        assert (ROOT / "cases" / f"{name}.toml").read_text() == \
+            (ROOT / "python" / "ferrox" / "cases" / "files" / f"{name}.toml").read_text()
+
+
+def test_dam_break_case_runs_and_writes_its_outputs(tmp_path):
+    out = tmp_path / "db"
+    rc = main(["run", str(ROOT / "cases" / "dam_break.toml"), "--out", str(out), "--set", "run.t_end=0.03",
+               "--set", "run.output_every=0.01"])
+    assert rc == 0
+    for f in ("case.resolved.toml", "series.csv", "fluid.pvd", "front.png", "summary.json", "log.txt", "fluid_00003.vtu"):
+        assert (out / f).exists(), f
+    assert not (out / "checkpoint.npz").exists()
+    s = np.genfromtxt(out / "series.csv", delimiter=",", names=True)
+    assert {"time_s", "front_x_m"} <= set(s.dtype.names)
+    assert s["front_x_m"][0] == pytest.approx(0.05715)
+    assert np.all(np.diff(s["front_x_m"]) >= 0)  # the surge front advances
+    assert "column_width = 0.05715" in (out / "case.resolved.toml").read_text()
+
+
+def test_tank_case_is_hydrostatic(tmp_path):
+    out = tmp_path / "tank"
+    rc = main(["run", "hydrostatic_tank", "--out", str(out), "--set", "run.t_end=0.1", "--set", "geometry.depth=0.12",
+               "--set", "geometry.tank_length=0.06", "--set", "geometry.channel_width=0.06"])
+    assert rc == 0
+    s = np.genfromtxt(out / "series.csv", delimiter=",", names=True)
+    # exact on a lattice (walls end at the fluid level): round-off of rho g H = 1177 Pa
+    assert s["max_pressure_error_Pa"].max() < 1e-6
+    assert s["max_speed_m_per_s"].max() < 1e-9
+
+
+def test_resume_continues_bit_for_bit(tmp_path):
+    args = ["--set", "run.t_end=0.02", "--set", "run.output_every=0.005", "--set", "run.checkpoint_every=10"]
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert main(["run", "dam_break", "--out", str(full), *args]) == 0
+    from ferrox.config import load_case
+    from ferrox.fluidcase import run_fluid_case
+    case = load_case(ROOT / "cases" / "dam_break.toml", [a for a in args if a != "--set"])
+    r = run_fluid_case(case, part, echo=lambda m: None, stop_after=15)
+    assert r["status"] == "interrupted" and (part / "checkpoint.npz").exists()
+    assert main(["resume", str(part)]) == 0
+    assert (full / "series.csv").read_text() == (part / "series.csv").read_text()
+    import meshio
+    a = meshio.read(full / "fluid_00004.vtu")
+    b = meshio.read(part / "fluid_00004.vtu")
+    assert np.array_equal(a.points, b.points)
+    assert np.array_equal(a.point_data["pressure_Pa"], b.point_data["pressure_Pa"])
+
+
+@pytest.mark.parametrize("override, field", [
+    ("geometry.column_width=null", "column_width"),
+    ("fluid.spacing=-1", "spacing"),
+    ("run.cfl=3", "cfl"),
+    ("scenario=waterfall", "scenario"),
+])
+def test_bad_case_input_names_the_field(tmp_path, capsys, override, field):
+    rc = main(["run", "dam_break", "--out", str(tmp_path / "bad"), "--set", override])
+    assert rc == 2
+    assert field in capsys.readouterr().err
+    assert not (tmp_path / "bad" / "series.csv").exists()
+
+
+def test_unstable_run_stops_cleanly_and_keeps_the_last_good_state(tmp_path, capsys):
+    out = tmp_path / "burst"
+    rc = main(["run", "droplet", "--out", str(out), "--set", "geometry.oscillation_rate=10000", "--set", "run.dt=1e-3",
+               "--set", "run.t_end=0.01", "--set", "run.output_every=0.001"])
+    assert rc == 3
+    err = capsys.readouterr().err
+    assert "the run stopped" in err and "left the bounds" in err
+    assert (out / "checkpoint.npz").exists() and (out / "series.csv").exists()
+    assert json.loads((out / "summary.json").read_text())["status"] == "stopped"
