@@ -7,7 +7,6 @@ runs in Rust (``ferrox._core.DemSim``) with the GIL released.
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -367,20 +366,13 @@ class DEMSimulation:
         """Writes the dynamic state (motion, contact history, neighbour list, walls, magnetics)
         and ``meta`` (JSON-able) to ``path`` (.npz), atomically. A simulation built the same way
         and given this file by :meth:`load_checkpoint` continues bit for bit."""
-        from .io.atomic import atomic_path
-        st = self._sim.get_state()
-        st["meta_json"] = np.array(json.dumps(meta or {}))
-        with atomic_path(path, suffix=".npz") as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, **st)
-        return Path(path)
+        from .io.checkpoint import save_state
+        return save_state(path, self._sim.get_state(), meta)
 
     def load_checkpoint(self, path) -> dict:
         """Restores a state written by :meth:`save_checkpoint`; returns its ``meta``."""
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: (self._SCALARS[k](z[k][()]) if k in self._SCALARS else np.ascontiguousarray(z[k]))
-                 for k in z.files if k != "meta_json"}
-            meta = json.loads(str(z["meta_json"][()]))
+        from .io.checkpoint import load_state
+        d, meta = load_state(path, self._SCALARS)
         self._sim.set_state(d)
         return meta
 
