@@ -69,8 +69,9 @@ pub fn lattice_number_density(spacing: f64, radius: f64) -> f64 {
     s
 }
 
-/// Neighbour lists (within `radius`, self excluded) of every particle in CSR form, with
-/// weights, plus per-neighbour operator coefficients for the particles that have stencils.
+/// Neighbour lists (within `radius`, self excluded) in CSR form, with weights, of the particles
+/// that have stencils and of those within their reach (empty for the others), plus
+/// per-neighbour operator coefficients for the particles that have stencils.
 #[derive(Debug, Clone, Default)]
 pub struct Stencils {
     pub radius: f64,
@@ -230,23 +231,36 @@ impl Stencils {
         let n = x.len();
         let cells = CellList::build(x, radius);
         let r2 = radius * radius;
-        let lists: Vec<Vec<(u32, f64)>> = (0..n)
-            .into_par_iter()
-            .with_min_len(256)
-            .map(|i| {
-                let mut v = Vec::with_capacity(96);
-                cells.for_each_candidate(x[i], |j| {
-                    if j != i {
-                        let d = sub(x[j], x[i]);
-                        let q2 = dot(d, d);
-                        if q2 < r2 {
-                            v.push((j as u32, weight(q2.sqrt() / radius)));
-                        }
+        let find = |i: usize| {
+            let mut v = Vec::with_capacity(96);
+            cells.for_each_candidate(x[i], |j| {
+                if j != i {
+                    let d = sub(x[j], x[i]);
+                    let q2 = dot(d, d);
+                    if q2 < r2 {
+                        v.push((j as u32, weight(q2.sqrt() / radius)));
                     }
-                });
-                v
-            })
-            .collect();
+                }
+            });
+            v
+        };
+        // lists for the particles with stencils, then for those within their reach (walls
+        // next to fluid); the rest (walls far from any fluid) get none
+        let mut lists: Vec<Vec<(u32, f64)>> =
+            (0..n).into_par_iter().with_min_len(256).map(|i| if needs[i] { find(i) } else { Vec::new() }).collect();
+        let mut reached = vec![false; n];
+        for (i, l) in lists.iter().enumerate() {
+            if needs[i] {
+                for &(j, _) in l {
+                    reached[j as usize] = true;
+                }
+            }
+        }
+        lists.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, l)| {
+            if !needs[i] && reached[i] {
+                *l = find(i);
+            }
+        });
         let mut ptr = Vec::with_capacity(n + 1);
         ptr.push(0usize);
         for l in &lists {
@@ -531,8 +545,9 @@ mod tests {
     fn lattice_density_matches_a_built_lattice() {
         let h = 1.0;
         let x = cloud(13, h, 0.0, 0);
-        let (st, _) = Stencils::build(&x, &vec![false; x.len()], 2.6, 1.0);
         let centre = 6 * 169 + 6 * 13 + 6;
+        let needs: Vec<bool> = (0..x.len()).map(|i| i == centre).collect();
+        let (st, _) = Stencils::build(&x, &needs, 2.6, 1.0);
         assert!((st.number_density(centre) - lattice_number_density(h, 2.6)).abs() < 1e-12);
     }
 }
