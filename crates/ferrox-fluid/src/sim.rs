@@ -52,6 +52,10 @@ pub const WALL_PRESSURE_RADIUS: f64 = 2.1;
 /// Compression n / n0 - 1 tolerated before the number-density correction acts.
 pub const COMPRESSION_TOLERANCE: f64 = 0.08;
 
+/// Largest sum of |offset coefficients| of a surface row (about 0.5 on a flat lattice surface)
+/// for which the surface condition is moved half a spacing out.
+pub const MAX_SURFACE_OFFSET_WEIGHT: f64 = 1.0;
+
 pub const FLUID: u8 = 0;
 pub const WALL: u8 = 1;
 
@@ -470,14 +474,19 @@ impl FluidSim {
                     diag = 1.0;
                     if let Some(cs) = st.linear_gradient_coefficients(&self.x, i) {
                         let nrm = info.normal[i];
-                        for (c, k) in cs.iter().zip(st.range(i)) {
-                            let j = st.nbr[k] as usize;
-                            let v = delta * dot(*c, nrm);
-                            diag -= v;
-                            if idx[j] != u32::MAX {
-                                row.push((idx[j], v));
-                            } else {
-                                rhs -= v * pfix[j];
+                        let vs: Vec<f64> = cs.iter().map(|c| delta * dot(*c, nrm)).collect();
+                        // a sparse neighbourhood (a splash, the tip of a sheet) makes the
+                        // offset term dominate the row and its pressure swing: there the value
+                        // is imposed at the particle itself
+                        if vs.iter().map(|v| v.abs()).sum::<f64>() <= MAX_SURFACE_OFFSET_WEIGHT {
+                            for (&v, k) in vs.iter().zip(st.range(i)) {
+                                let j = st.nbr[k] as usize;
+                                diag -= v;
+                                if idx[j] != u32::MAX {
+                                    row.push((idx[j], v));
+                                } else {
+                                    rhs -= v * pfix[j];
+                                }
                             }
                         }
                     }
