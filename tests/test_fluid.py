@@ -142,3 +142,4 @@ def test_oscillating_droplet_period_vs_lamb():
     f = lambda t, c, b, w, ph: c * np.exp(-b * t) * np.sin(w * t + ph)  # noqa: E731
     p, _ = curve_fit(f, np.array(ts), np.array(qs), p0=[max(qs), 5.0, omega, 0.0])
     assert abs(omega / p[2] - 1) < 0.05
+

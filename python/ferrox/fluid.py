@@ -166,7 +166,7 @@ class FluidSimulation:
     radius R / h; ``dt``: a fixed step [s] or ``"adaptive"`` (CFL ``cfl``, viscous and
     capillary limits, at most ``dt_max``); ``pressure_tolerance``: BiCGStab(2) relative
     residual; ``density_correction``: relaxation beta of the one-sided number-density term in
-    the pressure source (0 turns it off); ``shifting``: particle shifting coefficient (0 = off);
+    the pressure source (0 turns it off);
     ``bounds``: a fluid particle leaving this box stops the run (default: the
     particles' box grown by 10 influence radii).
     """
@@ -175,7 +175,7 @@ class FluidSimulation:
                  viscosity: float = 1e-3, surface_tension: float = 0.0, gravity=(0.0, 0.0, -9.81),
                  velocities=None, radius_factor: float = 2.6, surface_threshold: float = 0.97,
                  dt="adaptive", cfl: float = 0.2, dt_max: float = 1e-3, pressure_tolerance: float = 1e-8,
-                 max_pressure_iterations: int = 20000, shifting: float = 0.0, density_correction: float = 0.05,
+                 max_pressure_iterations: int = 20000, density_correction: float = 0.05,
                  bounds=None):
         xf, _ = _points("fluid", fluid)
         if len(xf) == 0:
@@ -212,7 +212,7 @@ class FluidSimulation:
             np.ascontiguousarray(x), np.ascontiguousarray(v), kind, np.ascontiguousarray(nrm), float(density),
             float(viscosity), float(surface_tension), _vec3("gravity", gravity), float(spacing), float(radius_factor),
             float(surface_threshold), dt_fixed, float(cfl), 0.125, 0.5, float(dt_max), float(pressure_tolerance),
-            int(max_pressure_iterations), 2, float(shifting), float(density_correction), lo, hi)
+            int(max_pressure_iterations), 2, float(density_correction), lo, hi)
 
     def run(self, steps: int | None = None, until: float | None = None, check_every: int = 10) -> int:
         """Advances ``steps`` steps and/or until time ``until`` [s]; returns the steps taken.

@@ -25,9 +25,6 @@
 //!    particles at rest gained kinetic energy every step (7x the speed in 1000 steps, growing
 //!    in the layer under the surface, the same per step whatever dt), with the linear gradient
 //!    it does not (docs/validation.md);
-//! 5. optional particle shifting (Lind et al., J. Comput. Phys. 231, 2012): dr = -D grad C with
-//!    C = n / n0 and D = A * spacing * max|u| * dt, normal part removed at the free surface,
-//!    capped at 0.1 spacing; off unless `shifting > 0`.
 //!
 //! Walls are fixed particles (several layers, so fluid near a wall has a full neighbourhood);
 //! their velocity is zero in every operator (no slip at the wall particles).
@@ -84,8 +81,6 @@ pub struct FluidParams {
     pub surface_threshold: f64,
     pub timestep: TimeStep,
     pub pressure: BicgstabOptions,
-    /// Shifting coefficient A (0 = off).
-    pub shifting: f64,
     /// Relaxation beta of the compression correction in the pressure source (0 = off).
     pub density_correction: f64,
     /// A fluid particle outside this box stops the run [m].
@@ -131,9 +126,6 @@ impl FluidParams {
         self.pressure.validate()?;
         if !(self.density_correction.is_finite() && self.density_correction >= 0.0 && self.density_correction <= 0.5) {
             return Err(FerroxError::invalid("density_correction", self.density_correction, "0 <= beta <= 0.5 (0 = off)"));
-        }
-        if !(self.shifting.is_finite() && self.shifting >= 0.0 && self.shifting <= 10.0) {
-            return Err(FerroxError::invalid("shifting", self.shifting, "0 <= A <= 10 (0 = off)"));
         }
         for d in 0..3 {
             if !(self.bounds.0[d] < self.bounds.1[d]) {
@@ -593,57 +585,6 @@ impl FluidSim {
             if fluid[i] {
                 for c in 0..3 {
                     xnew[i][c] += dt * unew[i][c];
-                }
-            }
-        }
-        if prm.shifting > 0.0 {
-            let umax = unew.iter().zip(&fluid).filter(|(_, &f)| f).map(|(v, _)| norm(*v)).fold(0.0, f64::max);
-            let d = prm.shifting * prm.spacing * umax * dt;
-            let rad = prm.radius();
-            let x = &self.x;
-            let shifts: Vec<Vec3> = (0..n)
-                .into_par_iter()
-                .with_min_len(256)
-                .map(|i| {
-                    if !fluid[i] || d == 0.0 {
-                        return [0.0; 3];
-                    }
-                    // grad C, C = n / n0, from the weight's derivative
-                    let mut gc = [0.0; 3];
-                    for k in st.range(i) {
-                        let j = st.nbr[k] as usize;
-                        let dxv = sub(x[i], x[j]);
-                        let r = norm(dxv);
-                        if r == 0.0 {
-                            continue;
-                        }
-                        let q = r / rad;
-                        let dw = -12.0 * q * (1.0 - q) * (1.0 - q) / rad;
-                        for c in 0..3 {
-                            gc[c] += dw * dxv[c] / r / self.n0;
-                        }
-                    }
-                    let mut s = [-d * gc[0], -d * gc[1], -d * gc[2]];
-                    if info.surface[i] {
-                        let nn = info.normal[i];
-                        let a = dot(s, nn);
-                        for c in 0..3 {
-                            s[c] -= a * nn[c];
-                        }
-                    }
-                    let sn = norm(s);
-                    let cap = 0.1 * prm.spacing;
-                    if sn > cap {
-                        for c in 0..3 {
-                            s[c] *= cap / sn;
-                        }
-                    }
-                    s
-                })
-                .collect();
-            for i in 0..n {
-                for c in 0..3 {
-                    xnew[i][c] += shifts[i][c];
                 }
             }
         }

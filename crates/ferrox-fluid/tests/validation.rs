@@ -23,7 +23,6 @@ fn params(h: f64, gamma: f64, g: f64) -> FluidParams {
         surface_threshold: 0.97,
         timestep: TimeStep::Adaptive { cfl: 0.2, viscous: 0.125, capillary: 0.5, max: 2e-3 },
         pressure: BicgstabOptions { tolerance: 1e-10, max_iterations: 20000, ell: 2 },
-        shifting: 0.0,
         density_correction: 0.05,
         bounds: ([-1.0; 3], [1.0; 3]),
     }

@@ -20,7 +20,7 @@ impl FluidSim {
     /// domain for wall particles (rows of fluid particles are ignored); `dt` > 0 fixes the
     /// step, `dt` = 0 selects the adaptive step with (cfl, viscous, capillary, dt_max).
     #[new]
-    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, shifting, density_correction, bounds_lo, bounds_hi))]
+    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, density_correction, bounds_lo, bounds_hi))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         positions: PyReadonlyArray2<f64>,
@@ -42,7 +42,6 @@ impl FluidSim {
         tolerance: f64,
         max_iterations: usize,
         ell: usize,
-        shifting: f64,
         density_correction: f64,
         bounds_lo: PyReadonlyArray1<f64>,
         bounds_hi: PyReadonlyArray1<f64>,
@@ -62,7 +61,6 @@ impl FluidSim {
             surface_threshold,
             timestep,
             pressure: BicgstabOptions { tolerance, max_iterations, ell },
-            shifting,
             density_correction,
             bounds: (vec3("bounds_lo", &bounds_lo)?, vec3("bounds_hi", &bounds_hi)?),
         };
