@@ -198,7 +198,7 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
         rows, pvd, k_out = [_observe(case, sim)], [], 0
         pvd.append((sim.time, _vtu(out, sim, k_out)))
     r = case.run
-    step0 = sim.step
+    step0, time0 = sim.step, sim.time
     since_ck = 0
 
     def checkpoint():
@@ -242,9 +242,9 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
                     return {"status": "interrupted"}
         if progress:
             el = time.perf_counter() - t0
-            frac = (sim.time) / r.t_end
+            rate = el / max(sim.time - time0, 1e-300)  # wall seconds per simulated second
             echo(f"  t = {sim.time:.5g} / {r.t_end:g} s, step {sim.step}, {el:.0f} s, "
-                 f"ETA {el / max(frac - rows[0]['time_s'] / r.t_end, 1e-9) * (1 - frac):.0f} s")
+                 f"ETA {max(r.t_end - sim.time, 0.0) * rate:.0f} s")
     write_csv(out / "series.csv", {k: np.array([row[k] for row in rows]) for k in rows[0]})
     write_text(out / "fluid.pvd", '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n'
                + "".join(f'<DataSet timestep="{t:.9g}" file="{f}"/>\n' for t, f in pvd) + "</Collection>\n</VTKFile>\n")
