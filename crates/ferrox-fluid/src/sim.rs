@@ -426,7 +426,6 @@ impl FluidSim {
         // viscous normal stress; the thesis's 2.31 keeps the capillary part only, which leaves
         // an irrotational motion such as a drop's oscillation undamped)
         let mu = prm.viscosity;
-        let ucomp: [Vec<f64>; 3] = std::array::from_fn(|c| self.u.iter().map(|v| v[c]).collect());
         let pf: Vec<f64> = (0..n)
             .into_par_iter()
             .with_min_len(256)
@@ -437,10 +436,10 @@ impl FluidSim {
                 let mut pv = prm.surface_tension * kappa[i];
                 if mu > 0.0 && info.surface[i] {
                     let nrm = info.normal[i];
+                    let gu = st.linear_vector_gradient(&self.x, i, &self.u);
                     let mut dnn = 0.0;
-                    for (c, uc) in ucomp.iter().enumerate() {
-                        let gc = st.linear_gradient(&self.x, i, uc);
-                        dnn += nrm[c] * dot(gc, nrm);
+                    for (c, gc) in gu.iter().enumerate() {
+                        dnn += nrm[c] * dot(*gc, nrm);
                     }
                     pv += 2.0 * mu * dnn;
                 }

@@ -396,60 +396,79 @@ impl Stencils {
     /// free-surface particles, whose one-sided quadratic fits extrapolate: used for their
     /// pressure gradient. Zero when the neighbourhood spans fewer than three directions.
     pub fn linear_gradient(&self, x: &[Vec3], i: usize, f: &[f64]) -> Vec3 {
+        match self.linear_fit_factor(x, i) {
+            Some(l) => self.linear_solve(&l, x, i, |j| f[j] - f[i]),
+            None => [0.0; 3],
+        }
+    }
+
+    /// Gradients of the three components of a vector field at particle i (row c is the
+    /// gradient of component c), from one linear fit.
+    pub fn linear_vector_gradient(&self, x: &[Vec3], i: usize, u: &[Vec3]) -> [Vec3; 3] {
+        match self.linear_fit_factor(x, i) {
+            Some(l) => std::array::from_fn(|c| self.linear_solve(&l, x, i, |j| u[j][c] - u[i][c])),
+            None => [[0.0; 3]; 3],
+        }
+    }
+
+    /// Cholesky factor of the linear fit's 3 x 3 normal matrix at particle i (coordinates
+    /// scaled by R); None when the fit is not determined.
+    fn linear_fit_factor(&self, x: &[Vec3], i: usize) -> Option<[[f64; 3]; 3]> {
         let rad = self.radius;
         let mut a = [[0.0f64; 3]; 3];
+        for k in self.range(i) {
+            let d = sub(x[self.nbr[k] as usize], x[i]);
+            let r = [d[0] / rad, d[1] / rad, d[2] / rad];
+            for p in 0..3 {
+                for q in 0..3 {
+                    a[p][q] += self.w[k] * r[p] * r[q];
+                }
+            }
+        }
+        (self.range(i).len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a)
+    }
+
+    /// Solves the linear fit with the factor `l` for the differences `df(j)` [1/m].
+    fn linear_solve(&self, l: &[[f64; 3]; 3], x: &[Vec3], i: usize, df: impl Fn(usize) -> f64) -> Vec3 {
+        let rad = self.radius;
         let mut b = [0.0f64; 3];
         for k in self.range(i) {
             let j = self.nbr[k] as usize;
             let d = sub(x[j], x[i]);
             let r = [d[0] / rad, d[1] / rad, d[2] / rad];
-            let df = f[j] - f[i];
+            let dv = df(j);
             for p in 0..3 {
-                for q in 0..3 {
-                    a[p][q] += self.w[k] * r[p] * r[q];
-                }
-                b[p] += self.w[k] * r[p] * df;
+                b[p] += self.w[k] * r[p] * dv;
             }
         }
-        if self.range(i).len() < MIN_LINEAR_NEIGHBOURS || !cholesky(&mut a, 3) {
-            return [0.0; 3];
-        }
-        chol_solve(&a, 3, &mut b);
+        chol_solve(l, 3, &mut b);
         [b[0] / rad, b[1] / rad, b[2] / rad]
     }
 
     /// The per-neighbour coefficient vectors of [`Stencils::linear_gradient`] (difference form:
     /// grad f_i = sum_k c_k (f_nbr(k) - f_i)); None when the fit is not determined.
     pub fn linear_gradient_coefficients(&self, x: &[Vec3], i: usize) -> Option<Vec<Vec3>> {
+        let l = self.linear_fit_factor(x, i)?;
         let rad = self.radius;
-        let mut a = [[0.0f64; 3]; 3];
-        let rel: Vec<Vec3> = self.range(i).map(|k| {
-            let d = sub(x[self.nbr[k] as usize], x[i]);
-            [d[0] / rad, d[1] / rad, d[2] / rad]
-        }).collect();
-        for (r, k) in rel.iter().zip(self.range(i)) {
-            for p in 0..3 {
-                for q in 0..3 {
-                    a[p][q] += self.w[k] * r[p] * r[q];
-                }
-            }
-        }
-        if rel.len() < MIN_LINEAR_NEIGHBOURS || !cholesky(&mut a, 3) {
-            return None;
-        }
         let mut ys = [[0.0f64; 3]; 3];
         for c in 0..3 {
             ys[c][c] = 1.0;
-            chol_solve(&a, 3, &mut ys[c]);
+            chol_solve(&l, 3, &mut ys[c]);
         }
-        Some(rel.iter().zip(self.range(i)).map(|(r, k)| {
-            let w = self.w[k] / rad;
-            [
-                w * (r[0] * ys[0][0] + r[1] * ys[0][1] + r[2] * ys[0][2]),
-                w * (r[0] * ys[1][0] + r[1] * ys[1][1] + r[2] * ys[1][2]),
-                w * (r[0] * ys[2][0] + r[1] * ys[2][1] + r[2] * ys[2][2]),
-            ]
-        }).collect())
+        Some(
+            self.range(i)
+                .map(|k| {
+                    let d = sub(x[self.nbr[k] as usize], x[i]);
+                    let r = [d[0] / rad, d[1] / rad, d[2] / rad];
+                    let w = self.w[k] / rad;
+                    [
+                        w * (r[0] * ys[0][0] + r[1] * ys[0][1] + r[2] * ys[0][2]),
+                        w * (r[0] * ys[1][0] + r[1] * ys[1][1] + r[2] * ys[1][2]),
+                        w * (r[0] * ys[2][0] + r[1] * ys[2][1] + r[2] * ys[2][2]),
+                    ]
+                })
+                .collect(),
+        )
     }
 
     /// Laplacian of a scalar field at particle i.
