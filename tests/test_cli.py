@@ -16,8 +16,8 @@ def ferrox(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "ferrox.cli", *args], capture_output=True, text=True, cwd=cwd)
 
 
-def test_demo_writes_outputs(tmp_path):
-    r = ferrox("demo", "--out", str(tmp_path / "demo"))
+def test_thesis_check_demo_writes_outputs(tmp_path):
+    r = ferrox("demo", "--which", "thesis_check", "--out", str(tmp_path / "demo"))
     assert r.returncode == 0, r.stderr
     out = tmp_path / "demo"
     for name in ("fig2_8_Hy.png", "fig2_8_Hy.csv", "elements.vtu", "magnets.vtu", "line_A-B.csv",

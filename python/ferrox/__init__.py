@@ -19,12 +19,14 @@ from .dem import (
     random_bed,
 )
 from .fluid import (
+    FerrofluidMagnetics,
     FluidSimulation,
     WallParticles,
     box_walls,
     cylinder_fluid,
     cylinder_walls,
     droplet,
+    ferrofluid_force_check,
     fluid_block,
 )
 from .magnetics import (
@@ -50,7 +52,7 @@ except PackageNotFoundError:  # running from a source tree
 __all__ = [
     "BoxWall", "CylinderWall", "DEMSimulation", "LinearSpringDashpot", "PlaneWall", "PowderMagnetics", "Spheres",
     "TimestepWarning", "random_bed",
-    "FluidSimulation", "WallParticles", "box_walls", "cylinder_fluid", "cylinder_walls", "droplet", "fluid_block",
+    "FerrofluidMagnetics", "FluidSimulation", "WallParticles", "ferrofluid_force_check", "box_walls", "cylinder_fluid", "cylinder_walls", "droplet", "fluid_block",
     "MU0", "BoxConductor", "CircularCoil", "CuboidMagnet", "ElementSet", "MagneticSolution",
     "MagneticSystem", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__", "d_m",
 ]

@@ -78,6 +78,23 @@ def _cmd_resume(args) -> int:
     return _guarded(lambda: run_powder_case(case, run, resume=True))
 
 
+def _cmd_sweep(args) -> int:
+    from .config import CaseError
+    from .sweep import load_study, run_sweep
+    try:
+        study = load_study(args.study, args.set)
+        from .sweep import expand
+        expand(study)  # every case validated before any work
+    except CaseError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"error: invalid --workers = {args.workers}: at least 1", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path("runs") / Path(args.study).stem
+    return _guarded(lambda: run_sweep(study, out, scheduler=args.scheduler, workers=args.workers))
+
+
 def _guarded(fn) -> int:
     """Runs ``fn``; bad input exits 2, a run that stopped (unstable, not converged) exits 3,
     each with its message."""
@@ -100,6 +117,32 @@ def _print_files(run):
 
 
 def _cmd_demo(args) -> int:
+    if args.which == "thesis_check":
+        return _demo_thesis_check(args)
+    from .cases import ferrofluid_dome_coarse
+    from .fluidcase import run_fluid_case
+
+    out = Path(args.out)
+    case = ferrofluid_dome_coarse()
+    if args.set:
+        from .config import CaseError, load_case
+        try:
+            case = load_case(case.model_dump(exclude_none=True), args.set)
+        except CaseError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    print("ferrox demo: a ferrofluid layer rises into a dome over a magnet (thesis Sec. 3.2, 1 mm spacing)")
+
+    def go():
+        summary = run_fluid_case(case, out)
+        print(f"run folder: {out.resolve()}")
+        for f in sorted(p.name for p in out.iterdir() if p.suffix in (".csv", ".png", ".json", ".pvd")):
+            print(f"  {f}")
+        return summary
+    return _guarded(go)
+
+
+def _demo_thesis_check(args) -> int:
     import numpy as np
 
     from .cases import thesis_check
@@ -156,8 +199,20 @@ def main(argv=None) -> int:
     rs = sub.add_parser("resume", help="continue an interrupted powder or fluid run from its checkpoint")
     rs.add_argument("run_dir", help="the run folder (holds case.resolved.toml and checkpoint.npz)")
     rs.set_defaults(fn=_cmd_resume)
-    d = sub.add_parser("demo", help="run the built-in demo case (thesis Sec. 2.2.3)")
+    sw = sub.add_parser("sweep", help="run a parameter study (a sweep file or a built-in study) on Dask")
+    sw.add_argument("study", help="study file (TOML, kind = 'sweep') or built-in study name, e.g. ferrofluid_study")
+    sw.add_argument("--out", help="study folder (default runs/<study name>)")
+    sw.add_argument("--scheduler", help="address of a Dask scheduler (default: a local cluster)")
+    sw.add_argument("--workers", type=int, help="local cluster: worker processes (default: one per two cores)")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a study value, e.g. 'set.run.t_end=0.01' or 'grid.magnetics.magnet_gap=[0.007]'")
+    sw.set_defaults(fn=_cmd_sweep)
+    d = sub.add_parser("demo", help="run the built-in demo case (the ferrofluid dome, thesis Sec. 3.2, coarse)")
     d.add_argument("--out", default="runs/demo")
+    d.add_argument("--which", choices=["dome", "thesis_check"], default="dome",
+                   help="dome (default): the ferrofluid dome; thesis_check: the Sec. 2.2.3 field case vs 2-D FEM")
+    d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a case value, e.g. run.t_end=0.02")
     d.set_defaults(fn=_cmd_demo)
     c = sub.add_parser("cases", help="list the built-in cases")
     c.set_defaults(fn=_cmd_cases)

@@ -158,6 +158,86 @@ def droplet(radius: float, spacing: float, center=(0.0, 0.0, 0.0)) -> np.ndarray
     return np.vstack(pts) + c
 
 
+class FerrofluidMagnetics:
+    """Makes the fluid a ferrofluid (thesis Ch. 3): every fluid particle is a cube element of
+    the method of moments (side = the spacing) with susceptibility ``chi`` (= mu_r - 1).
+
+    ``sources``: magnets, conductors, coils (ferrox.magnetics objects); ``applied_H`` a
+    uniform field [A/m] (or ``applied_B`` [T] = mu0 H). ``solve``: ``"grouped"`` (voxels of
+    edge ``voxel`` [m], the thesis's Sec. 2.2.4; voxels with fewer than ``min_particles`` are
+    dropped) or ``"direct"`` (every particle its own element: a dense interaction, small
+    bodies only). ``force``: ``"kelvin"`` (the Kelvin density mu0 (M . grad) H plus the normal
+    traction mu0 M_n^2 / 2 on the free surface; the default) or ``"thesis"`` (grad(M . H_i)
+    as the thesis writes it, no surface term; 2.3x the Kelvin density at chi = 0.5). The
+    magnetic solve runs every ``every`` fluid steps (magnetizations held between)."""
+
+    def __init__(self, sources=(), applied_H=None, applied_B=None, *, chi: float, solve: str = "grouped",
+                 voxel: float | None = None, min_particles: int = 1, force: str = "kelvin", every: int = 1,
+                 tolerance: float = 1e-8):
+        from .magnetics import MU0, BoxConductor, CircularCoil, CuboidMagnet, RectangularCoil, SphereMagnet
+        self.sources = list(sources)
+        for i, src in enumerate(self.sources):
+            if not isinstance(src, (CuboidMagnet, SphereMagnet, BoxConductor, RectangularCoil, CircularCoil)):
+                raise ValueError(f"invalid magnetics.sources[{i}] = {type(src).__name__}: expected a magnet, conductor or coil")
+        if applied_H is not None and applied_B is not None:
+            raise ValueError("give applied_H [A/m] or applied_B [T], not both")
+        self.applied_H = (np.zeros(3) if applied_H is None and applied_B is None else
+                          _vec3("applied_H", applied_H) if applied_H is not None else _vec3("applied_B", applied_B) / MU0)
+        if not self.sources and not np.any(self.applied_H != 0):
+            raise ValueError("invalid magnetics: no sources and no applied field")
+        self.chi = _scalar("chi", chi, lo=0.0, lo_open=True)
+        if solve not in ("grouped", "direct"):
+            raise ValueError(f"invalid magnetics.solve = {solve!r}: allowed 'grouped' or 'direct'")
+        self.solve = solve
+        if solve == "grouped":
+            if voxel is None:
+                raise ValueError("invalid magnetics.voxel = None: the grouped solve needs a voxel edge [m]")
+            _scalar("voxel", voxel, lo=0.0, lo_open=True)
+        self.voxel = 0.0 if voxel is None else float(voxel)
+        if int(min_particles) < 1:
+            raise ValueError(f"invalid magnetics.min_particles = {min_particles}: >= 1")
+        self.min_particles = int(min_particles)
+        if force not in ("kelvin", "thesis"):
+            raise ValueError(f"invalid magnetics.force = {force!r}: allowed 'kelvin' or 'thesis'")
+        self.force = force
+        if int(every) < 1:
+            raise ValueError(f"invalid magnetics.every = {every}: >= 1 (fluid steps per magnetic update)")
+        self.every = int(every)
+        self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+
+    def _core_system(self):
+        core = _core.System()
+        for src in self.sources:
+            src._add(core)
+        if np.any(self.applied_H != 0):
+            core.add_uniform_field(self.applied_H)
+        return core
+
+    def _attach(self, sim, spacing):
+        if self.solve == "grouped" and self.voxel < spacing:
+            raise ValueError(f"invalid magnetics.voxel = {self.voxel}: at least the particle spacing {spacing} m")
+        sim.set_magnetics(self._core_system(), self.chi, self.solve, self.voxel, self.min_particles, self.force,
+                          self.every, self.tolerance)
+
+
+def ferrofluid_force_check(magnetics: FerrofluidMagnetics, positions, area, spacing: float,
+                           radius_factor: float = 3.1) -> dict:
+    """The total magnetic force [N] on a ferrofluid body at rest (particle centres
+    ``positions`` on a lattice of ``spacing``; ``area``: each particle's outward surface area
+    vector [m^2], zero inside), solved with every particle its own element: the Kelvin density
+    (to the outer particles' centres, ``kelvin_volume``, and over the half-layer beyond them,
+    ``kelvin_half_layer``), the normal traction (``kelvin_traction``), the thesis's density
+    (``thesis``), each element in the field of all the others (``elementwise``), and the
+    independent ``reference``: minus the force on the magnets from their surface charges."""
+    x, _ = _points("positions", positions)
+    a, _ = _points("area", area)
+    if len(a) != len(x):
+        raise ValueError(f"invalid area: {len(a)} rows, expected one per particle ({len(x)})")
+    _scalar("spacing", spacing, lo=0.0, lo_open=True)
+    return _core.ferrofluid_force_check(magnetics._core_system(), magnetics.chi, float(spacing),
+                                        np.ascontiguousarray(x), np.ascontiguousarray(a), float(radius_factor))
+
+
 class FluidSimulation:
     """A WLSM incompressible free-surface fluid with wall particles.
 
@@ -168,7 +248,8 @@ class FluidSimulation:
     residual; ``density_correction``: relaxation beta of the one-sided number-density term in
     the pressure source (0 turns it off);
     ``bounds``: a fluid particle leaving this box stops the run (default: the
-    particles' box grown by 10 influence radii).
+    particles' box grown by 10 influence radii); ``magnetics``: a
+    :class:`FerrofluidMagnetics` makes the fluid a ferrofluid.
     """
 
     def __init__(self, fluid, walls: WallParticles | None = None, *, spacing: float, density: float = 1000.0,
@@ -176,7 +257,7 @@ class FluidSimulation:
                  velocities=None, radius_factor: float = 2.6, surface_threshold: float = 0.97,
                  dt="adaptive", cfl: float = 0.2, dt_max: float = 1e-3, pressure_tolerance: float = 1e-8,
                  max_pressure_iterations: int = 20000, density_correction: float = 0.05,
-                 bounds=None):
+                 bounds=None, magnetics: FerrofluidMagnetics | None = None):
         xf, _ = _points("fluid", fluid)
         if len(xf) == 0:
             raise ValueError("invalid fluid: no particles")
@@ -213,6 +294,11 @@ class FluidSimulation:
             float(viscosity), float(surface_tension), _vec3("gravity", gravity), float(spacing), float(radius_factor),
             float(surface_threshold), dt_fixed, float(cfl), 0.125, 0.5, float(dt_max), float(pressure_tolerance),
             int(max_pressure_iterations), 2, float(density_correction), lo, hi)
+        self.magnetics = magnetics
+        if magnetics is not None:
+            if not isinstance(magnetics, FerrofluidMagnetics):
+                raise ValueError(f"invalid magnetics = {magnetics!r}: expected ferrox.FerrofluidMagnetics")
+            magnetics._attach(self._sim, float(spacing))
 
     def run(self, steps: int | None = None, until: float | None = None, check_every: int = 10) -> int:
         """Advances ``steps`` steps and/or until time ``until`` [s]; returns the steps taken.
@@ -282,12 +368,29 @@ class FluidSimulation:
         """Accumulated seconds per phase (stencils, surface, assembly, pressure_solve, update)."""
         return self._sim.timings()
 
+    @property
+    def magnetization(self) -> np.ndarray:
+        """Magnetization M [A/m] of the fluid particles at the last magnetic update."""
+        m = self._sim.magnetization
+        return m[: self.n_fluid] if len(m) else np.zeros((self.n_fluid, 3))
+
+    @property
+    def magnetic_force(self) -> np.ndarray:
+        """Magnetic force density [N/m^3] on the fluid particles at the last step."""
+        f = self._sim.magnetic_force
+        return f[: self.n_fluid] if len(f) else np.zeros((self.n_fluid, 3))
+
+    def magnetic_stats(self) -> dict:
+        """Magnetic solves so far, the last one's GMRES iterations, residual and element
+        count, and seconds in the solve and the force."""
+        return self._sim.magnetic_stats()
+
     def kinetic_energy(self) -> float:
         v = self.velocities
         return 0.5 * self.density * self.spacing ** 3 * float((v * v).sum())
 
     # -- checkpoints
-    _SCALARS = {"time": float, "step": int, "run_seconds": float}
+    _SCALARS = {"time": float, "step": int, "run_seconds": float, "mag_last_step": int}
 
     def save_checkpoint(self, path, meta: dict | None = None) -> Path:
         """Writes the state (positions, velocities, pressure, time) and ``meta`` to ``path``

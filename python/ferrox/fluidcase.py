@@ -5,11 +5,15 @@ Scenarios: ``dam_break`` (a column ``column_width`` a wide and ``column_height``
 the left wall of a tank, 3-D, a channel ``channel_width`` wide between side walls; the surge
 front against Martin & Moyce 1952), ``tank`` (a tank at rest: hydrostatic pressure),
 ``droplet`` (a free droplet without gravity; static, or oscillating in its n = 2 mode when
-``oscillation_rate`` > 0: Laplace pressure and Lamb's period).
+``oscillation_rate`` > 0: Laplace pressure and Lamb's period), ``dome`` (a ferrofluid layer
+``depth`` deep in a cylinder of ``container_radius`` above magnets: the thesis's Ch. 3; needs
+the ``magnetics`` section; ``series.csv`` holds ``center_height_m``, the rise of the free
+surface at the axis above its initial level).
 
 The run folder holds ``case.resolved.toml``, ``log.txt``, ``series.csv`` (``time_s`` and the
 scenario's observables, e.g. ``front_x_m`` for the dam break), ``fluid_*.vtu`` + ``fluid.pvd``
-(VTK series: pressure, velocity, free-surface flag), plots (PNG) and ``summary.json``; long runs
+(VTK series: pressure, velocity, free-surface flag; with magnetics also the magnetization and
+the magnetic force density), plots (PNG; the dome also cross-sections) and ``summary.json``; long runs
 write ``checkpoint.npz`` every ``run.checkpoint_every`` steps (atomically) and continue from it
 with ``ferrox resume RUN_DIR``. A run that goes unstable stops with its message, keeping the
 last good state in ``checkpoint.npz``.
@@ -25,10 +29,10 @@ from typing import Literal
 
 import numpy as np
 import tomli_w
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from . import fluid as fl
-from .config import Vec3, _Strict  # noqa: F401
+from .config import CoilSpec, ConductorSpec, MagnetSpec, Vec3, _Strict  # noqa: F401
 from .io import write_csv, write_points_vtp, write_text
 
 
@@ -49,6 +53,32 @@ class GeometrySpec(_Strict):
     depth: float | None = Field(None, gt=0, description="tank: fluid depth [m]")
     radius: float | None = Field(None, gt=0, description="droplet: radius [m]")
     oscillation_rate: float = Field(0.0, ge=0, description="droplet: n = 2 mode started by u = rate (-x, -y, 2z) [1/s]")
+    container_radius: float | None = Field(None, gt=0, description="dome: inner radius of the cylinder [m] (axis z, floor z = 0)")
+    wall_height: float | None = Field(None, gt=0, description="dome: height of the cylinder wall above the floor [m] (default 3 x depth)")
+
+
+class FerrofluidSpec(_Strict):
+    """The fluid is a ferrofluid: every particle a cube element (side = spacing) of the method
+    of moments, in the field of ``magnets`` / ``conductors`` / ``coils`` / ``applied_H``."""
+    mu_r: float = Field(gt=1, description="relative permeability of the ferrofluid (chi = mu_r - 1)")
+    magnets: list[MagnetSpec] = Field(default_factory=list)
+    conductors: list[ConductorSpec] = Field(default_factory=list)
+    coils: list[CoilSpec] = Field(default_factory=list)
+    applied_H: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="uniform applied H [A/m]")
+    magnet_gap: float | None = Field(None, gt=0, description="if set, the magnets move together along z so that the "
+                                     "highest one's top face is this far below the fluid's bottom (z = 0) [m]")
+    solve: Literal["grouped", "direct"] = Field("grouped", description="voxel grouping (thesis Sec. 2.2.4) or every particle an element")
+    voxel: float | None = Field(None, gt=0, description="voxel edge of the grouped solve [m] (default 2 x spacing)")
+    min_particles: int = Field(1, ge=1, description="voxels with fewer particles are dropped")
+    force: Literal["kelvin", "thesis"] = Field("kelvin", description="Kelvin density + surface traction, or the thesis's grad(M.H)")
+    every: int = Field(1, ge=1, description="fluid steps per magnetic solve")
+    tolerance: float = Field(1e-8, gt=0, lt=1, description="GMRES relative residual")
+
+    @model_validator(mode="after")
+    def _sources(self):
+        if not (self.magnets or self.conductors or self.coils or any(self.applied_H)):
+            raise ValueError("magnetics needs magnets, conductors, coils or applied_H")
+        return self
 
 
 class FluidRunSpec(_Strict):
@@ -64,12 +94,27 @@ class FluidRunSpec(_Strict):
 class FluidCase(_Strict):
     kind: Literal["fluid"] = "fluid"
     title: str = ""
-    scenario: Literal["dam_break", "tank", "droplet"]
+    scenario: Literal["dam_break", "tank", "droplet", "dome"]
     fluid: FluidSpec
     geometry: GeometrySpec
+    magnetics: FerrofluidSpec | None = None
     gravity: Vec3 = (0.0, 0.0, -9.81)
     run: FluidRunSpec
     base_dir: str | None = None
+
+    @model_validator(mode="after")
+    def _dome(self):
+        if self.scenario != "dome":
+            return self
+        if self.magnetics is None:
+            raise ValueError("scenario 'dome' needs the magnetics section")
+        g, h = self.geometry, self.fluid.spacing
+        if g.depth is not None:
+            layers = g.depth / h
+            if abs(layers - round(layers)) > 1e-6 or round(layers) < 2:
+                raise ValueError(f"geometry.depth = {g.depth} must be a whole number (>= 2) of fluid.spacing = {h} m "
+                                 f"(the layer is built of whole particle layers; got {layers:.4g})")
+        return self
 
 
 def _need(case: FluidCase, *names):
@@ -95,6 +140,15 @@ def build(case: FluidCase):
         x = fl.fluid_block((0, 0, 0), (g.tank_length, g.channel_width, g.depth), h)
         w = fl.box_walls((0, 0, 0), (g.tank_length, g.channel_width, g.depth), h, layers=layers)
         v = np.zeros_like(x)
+    elif case.scenario == "dome":
+        _need(case, "container_radius", "depth")
+        wall = g.wall_height if g.wall_height is not None else 3.0 * g.depth
+        if wall <= g.depth:
+            raise ValueError(f"invalid geometry.wall_height = {wall}: must exceed depth = {g.depth} m")
+
+        x = fl.cylinder_fluid((0, 0, 0), g.container_radius, g.depth, h)
+        w = fl.cylinder_walls((0, 0, 0), g.container_radius, wall, h, layers=layers)
+        v = np.zeros_like(x)
     else:
         _need(case, "radius")
         x = fl.droplet(g.radius, h)
@@ -108,12 +162,60 @@ def build(case: FluidCase):
     return x, w, v
 
 
+def magnet_sources(case: FluidCase) -> list:
+    """The sources of the case's magnetics section, moved by ``magnet_gap`` if set."""
+    from . import magnetics as mg
+    m = case.magnetics
+    shift = 0.0
+    if m.magnet_gap is not None:
+        if not m.magnets:
+            raise ValueError("invalid magnetics.magnet_gap: no magnets to place")
+        top = max(s.center[2] + s.size[2] / 2 for s in m.magnets)
+        shift = -m.magnet_gap - top
+    src = []
+    for s in m.magnets:
+        c = [s.center[0], s.center[1], s.center[2] + shift]
+        src.append(mg.CuboidMagnet(c, s.size, s.polarization, remanence=s.remanence, coercivity=s.coercivity,
+                                   direction=s.direction, name=s.name))
+    for c in m.conductors:
+        src.append(mg.BoxConductor(c.center, c.size, c.current_density, name=c.name))
+    for c in m.coils:
+        if c.kind == "circular":
+            src.append(mg.CircularCoil(c.center, c.radius, c.width, c.height, c.current, c.segments, name=c.name))
+        else:
+            src.append(mg.RectangularCoil(c.center, c.inner, c.width, c.height, c.current, name=c.name))
+    return src
+
+
+def _ferrofluid(case: FluidCase) -> fl.FerrofluidMagnetics | None:
+    m = case.magnetics
+    if m is None:
+        return None
+    voxel = m.voxel if m.voxel is not None else 2.0 * case.fluid.spacing
+    if m.solve == "grouped" and voxel < case.fluid.spacing:
+        raise ValueError(f"invalid magnetics.voxel = {voxel}: at least fluid.spacing = {case.fluid.spacing} m")
+    return fl.FerrofluidMagnetics(magnet_sources(case), applied_H=m.applied_H, chi=m.mu_r - 1.0, solve=m.solve,
+                                  voxel=voxel if m.solve == "grouped" else None, min_particles=m.min_particles,
+                                  force=m.force, every=m.every, tolerance=m.tolerance)
+
+
 def _simulation(case: FluidCase, x, w, v) -> fl.FluidSimulation:
     f, r = case.fluid, case.run
     return fl.FluidSimulation(x, w, spacing=f.spacing, density=f.density, viscosity=f.viscosity,
                               surface_tension=f.surface_tension, gravity=case.gravity, velocities=v,
                               radius_factor=f.radius_factor, dt=r.dt, cfl=r.cfl, dt_max=r.dt_max,
-                              pressure_tolerance=r.pressure_tolerance)
+                              pressure_tolerance=r.pressure_tolerance, magnetics=_ferrofluid(case))
+
+
+def center_height(x, depth: float, spacing: float) -> float:
+    """Rise [m] of the free surface at the axis above its initial level: the top of the
+    highest particle within 1.5 spacings of the axis, less the initial top (``depth``); both
+    particle tops are half a spacing above the centres."""
+    r = np.hypot(x[:, 0], x[:, 1])
+    near = r < 1.5 * spacing
+    if not near.any():
+        return float("nan")
+    return float(x[near, 2].max() + 0.5 * spacing - depth)
 
 
 def _observe(case: FluidCase, sim: fl.FluidSimulation) -> dict:
@@ -130,6 +232,17 @@ def _observe(case: FluidCase, sim: fl.FluidSimulation) -> dict:
     elif case.scenario == "tank":
         exact = case.fluid.density * abs(case.gravity[2]) * (g.depth - x[:, 2])
         row["max_pressure_error_Pa"] = float(np.abs(p - exact).max()) if sim.step > 0 else 0.0
+    elif case.scenario == "dome":
+        h = case.fluid.spacing
+        row["center_height_m"] = center_height(x, g.depth, h)
+        r = np.hypot(x[:, 0], x[:, 1])
+        rim = r > g.container_radius - 3 * h
+        # the free-surface level at the wall: mean top of the surface particles there
+        srf = sim.surface & rim if sim.step > 0 else rim
+        row["wall_level_change_m"] = float(x[srf, 2].max() + 0.5 * h - g.depth) if srf.any() else float("nan")
+        row["max_force_density_N_per_m3"] = float(np.linalg.norm(sim.magnetic_force, axis=1).max())
+        st = sim.magnetic_stats()
+        row["magnetic_iterations"] = int(st.get("iterations", 0))
     else:
         c = x - x.mean(axis=0)
         row["deformation_m2"] = float((c[:, 2] ** 2).mean() - 0.5 * ((c[:, 0] ** 2).mean() + (c[:, 1] ** 2).mean()))
@@ -154,6 +267,12 @@ def _plots(case: FluidCase, out: Path, rows: list[dict]) -> list[Path]:
     elif case.scenario == "tank":
         files.append(line_plot(out / "tank.png", t, {"max pressure error": np.array([r["max_pressure_error_Pa"] for r in rows])},
                                "[Pa]", "Tank at rest", xlabel="t [s]"))
+    elif case.scenario == "dome":
+        ref = {"thesis Sec. 3.2: 4.5 mm at 0.05 s": (np.array([0.05e3]), np.array([4.5]))}
+        files.append(line_plot(out / "center_height.png", t * 1e3,
+                               {f"ferrox ({case.magnetics.force})": np.array([r["center_height_m"] for r in rows]) * 1e3},
+                               "centre height [mm]", "Ferrofluid dome: rise at the axis (thesis Fig. 3.3)",
+                               reference=ref, xlabel="t [ms]"))
     else:
         files.append(line_plot(out / "droplet.png", t * 1e3, {"deformation": np.array([r["deformation_m2"] for r in rows])},
                                "<z^2> - (<x^2> + <y^2>)/2 [m^2]", "Droplet", xlabel="t [ms]"))
@@ -162,9 +281,34 @@ def _plots(case: FluidCase, out: Path, rows: list[dict]) -> list[Path]:
 
 def _vtu(out: Path, sim: fl.FluidSimulation, k: int) -> str:
     name = f"fluid_{k:05d}.vtu"
-    write_points_vtp(out / name, sim.positions, {"pressure_Pa": sim.pressure, "velocity_m_per_s": sim.velocities,
-                                                 "surface": sim.surface.astype(np.float64)})
+    data = {"pressure_Pa": sim.pressure, "velocity_m_per_s": sim.velocities, "surface": sim.surface.astype(np.float64)}
+    if sim.magnetics is not None:
+        data["magnetization_A_per_m"] = sim.magnetization
+        data["magnetic_force_density_N_per_m3"] = sim.magnetic_force
+    write_points_vtp(out / name, sim.positions, data)
     return name
+
+
+def section_image(path: Path, case: FluidCase, sim: fl.FluidSimulation, title: str) -> Path:
+    """A vertical cross-section through the axis (particles within half a spacing of y = 0):
+    pressure and speed, the vertical scale stretched."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    x, h = sim.positions, case.fluid.spacing
+    sel = np.abs(x[:, 1]) < 0.5 * h + 1e-12
+    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    for ax, (val, label) in zip(axes, ((sim.pressure[sel], "pressure [Pa]"),
+                                       (np.linalg.norm(sim.velocities[sel], axis=1) * 1e3, "speed [mm/s]"))):
+        sc = ax.scatter(x[sel, 0] * 1e3, x[sel, 2] * 1e3, c=val, s=4, cmap="viridis")
+        fig.colorbar(sc, ax=ax, label=label)
+        ax.set_ylabel("z [mm]")
+        ax.set_aspect(2.0)
+    axes[-1].set_xlabel("x [mm]")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    from .plot import _save
+    return _save(fig, path)
 
 
 def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, resume=False,
@@ -233,6 +377,13 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
         k_out += 1
         rows.append(_observe(case, sim))
         pvd.append((sim.time, _vtu(out, sim, k_out)))
+        if case.scenario == "dome":
+            # cross-sections at a quarter, half, three quarters and the end of the run
+            q = math.floor(4 * sim.time / r.t_end + 1e-9)
+            q_prev = math.floor(4 * rows[-2]["time_s"] / r.t_end + 1e-9)
+            if q > q_prev:
+                section_image(out / f"section_{sim.time * 1e3:07.2f}ms.png", case, sim,
+                              f"Cross-section y = 0 at t = {sim.time * 1e3:.1f} ms")
         if since_ck >= r.checkpoint_every or (stop_after is not None and sim.step - step0 >= stop_after):
             if sim.time < r.t_end * (1 - 1e-12):
                 checkpoint()

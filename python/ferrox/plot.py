@@ -26,7 +26,7 @@ def line_plot(path, s_mm: np.ndarray, series: dict[str, np.ndarray], ylabel: str
     for name, y in series.items():
         ax.plot(s_mm, y, label=name, lw=1.6)
     for name, (x, y) in (reference or {}).items():
-        ax.plot(x, y, "--", label=name, lw=1.2)
+        ax.plot(x, y, "o" if len(x) < 3 else "--", label=name, lw=1.2)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)

@@ -10,12 +10,26 @@ pub fn quadratic_basis(r: [f64; 3]) -> [f64; 10] {
     [x, y, z, x * x, y * y, z * z, x * y, x * z, y * z, 1.0]
 }
 
+/// The linear basis `[x, y, z, 1]` at relative position `r`.
+#[inline]
+pub fn linear_basis(r: [f64; 3]) -> [f64; 4] {
+    [r[0], r[1], r[2], 1.0]
+}
+
 /// Solves the normal equations `(X^T W X) a = X^T W b` for three right-hand sides at once.
 /// `points` are relative positions (scale them to O(1) for conditioning), `weights` default to
 /// 1. Returns `None` with fewer than 10 points or when the normal matrix is singular to
 /// `1e-10` of its largest pivot (points on a plane, say), so the caller can fall back.
 pub fn fit_quadratic(points: &[[f64; 3]], weights: Option<&[f64]>, values: &[[f64; 3]]) -> Option<[[f64; 10]; 3]> {
-    const M: usize = 10;
+    fit_basis::<10>(points, weights, values, quadratic_basis)
+}
+
+/// As [`fit_quadratic`] in the linear basis (4 terms, at least 4 points not on a plane).
+pub fn fit_linear(points: &[[f64; 3]], weights: Option<&[f64]>, values: &[[f64; 3]]) -> Option<[[f64; 4]; 3]> {
+    fit_basis::<4>(points, weights, values, linear_basis)
+}
+
+fn fit_basis<const M: usize>(points: &[[f64; 3]], weights: Option<&[f64]>, values: &[[f64; 3]], basis: fn([f64; 3]) -> [f64; M]) -> Option<[[f64; M]; 3]> {
     if points.len() < M || values.len() != points.len() {
         return None;
     }
@@ -23,7 +37,7 @@ pub fn fit_quadratic(points: &[[f64; 3]], weights: Option<&[f64]>, values: &[[f6
     let mut rhs = [[0.0f64; 3]; M];
     for (k, p) in points.iter().enumerate() {
         let w = weights.map_or(1.0, |w| w[k]);
-        let phi = quadratic_basis(*p);
+        let phi = basis(*p);
         for i in 0..M {
             let wi = w * phi[i];
             for j in i..M {
@@ -39,7 +53,7 @@ pub fn fit_quadratic(points: &[[f64; 3]], weights: Option<&[f64]>, values: &[[f6
             a[i][j] = a[j][i];
         }
     }
-    // Gaussian elimination with partial pivoting (10 x 10: no library call needed)
+    // Gaussian elimination with partial pivoting (at most 10 x 10: no library call needed)
     let scale = (0..M).map(|i| a[i][i].abs()).fold(0.0, f64::max);
     if scale == 0.0 {
         return None;
@@ -74,6 +88,17 @@ pub fn fit_quadratic(points: &[[f64; 3]], weights: Option<&[f64]>, values: &[[f6
         }
     }
     Some(out)
+}
+
+/// Evaluates a fit from [`fit_linear`] at relative position `r`.
+#[inline]
+pub fn eval_linear(coef: &[[f64; 4]; 3], r: [f64; 3]) -> [f64; 3] {
+    let phi = linear_basis(r);
+    let mut v = [0.0; 3];
+    for c in 0..3 {
+        v[c] = coef[c].iter().zip(&phi).map(|(a, b)| a * b).sum();
+    }
+    v
 }
 
 /// Evaluates a fit from [`fit_quadratic`] at relative position `r`.

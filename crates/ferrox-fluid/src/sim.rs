@@ -140,8 +140,29 @@ impl FluidParams {
 }
 
 /// A force density on the fluid [N/m^3] (e.g. magnetic), evaluated once per step.
-pub trait BodyForce: Send {
-    fn force_density(&mut self, x: &[Vec3], kind: &[u8], time: f64, out: &mut [Vec3]) -> Result<()>;
+/// What a body force sees of the fluid at the start of a step.
+pub struct ForceContext<'a> {
+    pub x: &'a [Vec3],
+    pub kind: &'a [u8],
+    pub time: f64,
+    pub step: u64,
+    /// This step's WLSM stencils (fluid rows; walls within reach).
+    pub stencils: &'a Stencils,
+    /// Free-surface flag and outward unit normal per particle.
+    pub surface: &'a [bool],
+    pub normal: &'a [Vec3],
+}
+
+/// An external force on the fluid (e.g. the magnetic force of a ferrofluid).
+pub trait BodyForce: Send + Sync {
+    /// Force density [N/m^3] on every fluid particle (rows of walls are ignored).
+    fn force_density(&mut self, ctx: &ForceContext<'_>, out: &mut [Vec3]) -> Result<()>;
+    /// A normal stress [Pa] that the force adds to the dynamic condition on free-surface
+    /// particle `i` (outward normal `normal`): P_s = gamma kappa + 2 mu n.grad u.n + this.
+    /// Called after `force_density` in the same step.
+    fn surface_pressure(&self, _i: usize, _normal: Vec3) -> f64 {
+        0.0
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -322,10 +343,13 @@ impl FluidSim {
         let dirichlet: Vec<bool> = (0..n).map(|i| fluid[i] && (info.surface[i] || st.order[i] < 2)).collect();
         rep.surface = dirichlet.iter().filter(|&&s| s).count();
         rep.curvature_fallback = kfail;
-        if let Some(e) = ext {
+        let mut ext = ext;
+        if let Some(e) = ext.as_mut() {
             self.body_force.iter_mut().for_each(|f| *f = [0.0; 3]);
-            e.force_density(&self.x, &self.kind, self.time, &mut self.body_force)?;
+            let ctx = ForceContext { x: &self.x, kind: &self.kind, time: self.time, step: self.step, stencils: &st, surface: &info.surface, normal: &info.normal };
+            e.force_density(&ctx, &mut self.body_force)?;
         }
+        let ext_ref: Option<&dyn BodyForce> = ext.as_deref().map(|e| e as &dyn BodyForce);
         let t2 = Instant::now();
 
         // predictor: acceleration a = nu lap u + g + f / rho (wall velocities zero: no slip)
@@ -434,6 +458,9 @@ impl FluidSim {
                     return 0.0;
                 }
                 let mut pv = prm.surface_tension * kappa[i];
+                if let (Some(e), true) = (ext_ref, info.surface[i]) {
+                    pv += e.surface_pressure(i, info.normal[i]);
+                }
                 if mu > 0.0 && info.surface[i] {
                     let nrm = info.normal[i];
                     let gu = st.linear_vector_gradient(&self.x, i, &self.u);

@@ -411,6 +411,37 @@ impl Stencils {
         }
     }
 
+    /// Linear-fit gradient of `f` at particle i over the neighbours `j` with `include(j)`
+    /// only (e.g. fluid neighbours for a field that walls do not carry); zero when those
+    /// neighbours do not determine the fit.
+    pub fn linear_gradient_over(&self, x: &[Vec3], i: usize, f: &[f64], include: impl Fn(usize) -> bool) -> Vec3 {
+        let rad = self.radius;
+        let mut a = [[0.0f64; 3]; 3];
+        let mut b = [0.0f64; 3];
+        let mut count = 0;
+        for k in self.range(i) {
+            let j = self.nbr[k] as usize;
+            if !include(j) {
+                continue;
+            }
+            count += 1;
+            let d = sub(x[j], x[i]);
+            let r = [d[0] / rad, d[1] / rad, d[2] / rad];
+            let dv = f[j] - f[i];
+            for p in 0..3 {
+                b[p] += self.w[k] * r[p] * dv;
+                for q in 0..3 {
+                    a[p][q] += self.w[k] * r[p] * r[q];
+                }
+            }
+        }
+        if count < MIN_LINEAR_NEIGHBOURS || !cholesky(&mut a, 3) {
+            return [0.0; 3];
+        }
+        chol_solve(&a, 3, &mut b);
+        [b[0] / rad, b[1] / rad, b[2] / rad]
+    }
+
     /// Cholesky factor of the linear fit's 3 x 3 normal matrix at particle i (coordinates
     /// scaled by R); None when the fit is not determined.
     fn linear_fit_factor(&self, x: &[Vec3], i: usize) -> Option<[[f64; 3]; 3]> {

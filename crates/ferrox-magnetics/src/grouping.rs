@@ -24,9 +24,14 @@
 use crate::elements::{Elements, Shape};
 use crate::system::{MagneticSystem, SolveOptions, SolveReport};
 use ferrox_core::error::{FerroxError, Result};
-use ferrox_core::lsq::{eval_quadratic, fit_quadratic};
+use ferrox_core::lsq::{eval_linear, eval_quadratic, fit_linear, fit_quadratic};
 use ferrox_core::vec3::Vec3;
 use std::collections::HashMap;
+
+/// A voxel's element box snaps to a voxel face its particles' cells come within this fraction
+/// of the voxel edge of. Below one particle layer for the voxels in use (0.25 of a voxel of
+/// four particles), so a voxel missing a whole layer of particles keeps its box.
+pub const SNAP_FRACTION: f64 = 0.2;
 
 #[derive(Debug, Clone, Copy)]
 pub struct GroupingOptions {
@@ -41,7 +46,10 @@ pub struct GroupingReport {
     pub voxels: usize,
     pub dropped_voxels: usize,
     pub particles_in_dropped_voxels: usize,
-    /// Voxels whose interpolation fell back to a constant (fewer than 10 usable neighbours).
+    /// Voxels whose interpolation fell back to a linear fit (the quadratic one undetermined
+    /// or overshooting).
+    pub linear_voxels: usize,
+    /// Voxels whose interpolation fell back to a constant (no usable linear fit either).
     pub constant_voxels: usize,
 }
 
@@ -94,6 +102,7 @@ impl MagneticSystem {
         let mut phi = Vec::new();
         let mut chi = Vec::new();
         let mut boxes: Vec<(Vec3, Vec3)> = Vec::new(); // (centre, size) of each kept voxel's element
+        let mut full_flag: Vec<bool> = Vec::new();
         let mut rep = GroupingReport::default();
         for k in &keys {
             let members = &bins[k];
@@ -113,22 +122,29 @@ impl MagneticSystem {
                     bh[d] = bh[d].max(el.centers[i][d] + el.half[i][d]).min(vlo[d] + h);
                 }
             }
-            // snap to the full voxel when within 1e-9 of it, so full voxels stay a lattice
+            // snap to the full voxel when within SNAP_FRACTION of it, so that voxels of
+            // particles that have moved a little stay full (a lattice: FFT path) with their
+            // fill fraction below 1, and only voxels missing whole particle layers are boxes
             for d in 0..3 {
-                if (bl[d] - vlo[d]).abs() <= 1e-9 * h {
+                if (bl[d] - vlo[d]).abs() <= SNAP_FRACTION * h {
                     bl[d] = vlo[d];
                 }
-                if (bh[d] - vlo[d] - h).abs() <= 1e-9 * h {
+                if (bh[d] - vlo[d] - h).abs() <= SNAP_FRACTION * h {
                     bh[d] = vlo[d] + h;
                 }
             }
-            let size = [bh[0] - bl[0], bh[1] - bl[1], bh[2] - bl[2]];
+            let is_full = (0..3).all(|d| bl[d] == vlo[d] && bh[d] == vlo[d] + h);
+            // a full voxel's size is exactly h (bh - bl may differ from h in the last bit,
+            // which would take it off the lattice)
+            let size = if is_full { [h; 3] } else { [bh[0] - bl[0], bh[1] - bl[1], bh[2] - bl[2]] };
             let vbox = size[0] * size[1] * size[2];
             let f = (vol / vbox).min(1.0);
             kept.push(*k);
             phi.push(f);
             chi.push(f * chi_mean);
-            boxes.push(([(bl[0] + bh[0]) / 2.0, (bl[1] + bh[1]) / 2.0, (bl[2] + bh[2]) / 2.0], size));
+            let centre = if is_full { [vlo[0] + h / 2.0, vlo[1] + h / 2.0, vlo[2] + h / 2.0] } else { [(bl[0] + bh[0]) / 2.0, (bl[1] + bh[1]) / 2.0, (bl[2] + bh[2]) / 2.0] };
+            boxes.push((centre, size));
+            full_flag.push(is_full);
         }
         rep.voxels = kept.len();
         // the coarse system: the sources, the blocks as they are, the voxels as one set
@@ -153,8 +169,8 @@ impl MagneticSystem {
         }
         // full voxels (a lattice: FFT path) and partial ones as two sets; `slot[v]` is the
         // coarse element of kept voxel v
-        let full: Vec<usize> = (0..kept.len()).filter(|&v| boxes[v].1.iter().all(|&x| x == h)).collect();
-        let partial: Vec<usize> = (0..kept.len()).filter(|&v| boxes[v].1.iter().any(|&x| x != h)).collect();
+        let full: Vec<usize> = (0..kept.len()).filter(|&v| full_flag[v]).collect();
+        let partial: Vec<usize> = (0..kept.len()).filter(|&v| !full_flag[v]).collect();
         let mut slot = vec![0usize; kept.len()];
         for (name, group) in [("voxels", &full), ("partial voxels", &partial)] {
             if group.is_empty() {
@@ -209,18 +225,51 @@ impl MagneticSystem {
                     }
                 }
             }
-            let fit = fit_quadratic(&pts, None, &vals);
-            if fit.is_none() {
-                rep.constant_voxels += 1;
+            // quadratic fit (the thesis's), else linear, else the voxel's constant; a fit is
+            // kept only if at the member particles it stays within the samples' range (plus a
+            // quarter of it): near-degenerate sample geometry (a layer of voxels whose centres
+            // differ by a fraction of a voxel, as moving particles make) passes the pivot test
+            // but amplifies the values' variation without bound
+            let rel = |p: Vec3| [(p[0] - c[0]) / h, (p[1] - c[1]) / h, (p[2] - c[2]) / h];
+            let (mut lo_v, mut hi_v) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for v in &vals {
+                for d in 0..3 {
+                    lo_v[d] = lo_v[d].min(v[d]);
+                    hi_v[d] = hi_v[d].max(v[d]);
+                }
             }
-            for &i in &bins[k] {
-                m[i] = match &fit {
-                    Some(coef) => {
-                        let p = el.centers[i];
-                        eval_quadratic(coef, [(p[0] - c[0]) / h, (p[1] - c[1]) / h, (p[2] - c[2]) / h])
+            let bounded = |vals_at: &[Vec3]| {
+                vals_at.iter().all(|v| {
+                    (0..3).all(|d| {
+                        let margin = 0.25 * (hi_v[d] - lo_v[d]) + 1e-12 * lo_v[d].abs().max(hi_v[d].abs());
+                        v[d] >= lo_v[d] - margin && v[d] <= hi_v[d] + margin
+                    })
+                })
+            };
+            let members = &bins[k];
+            let quad: Option<Vec<Vec3>> = fit_quadratic(&pts, None, &vals)
+                .map(|coef| members.iter().map(|&i| eval_quadratic(&coef, rel(el.centers[i]))).collect::<Vec<_>>())
+                .filter(|v| bounded(v));
+            let values = match quad {
+                Some(v) => v,
+                None => {
+                    let lin: Option<Vec<Vec3>> = fit_linear(&pts, None, &vals)
+                        .map(|coef| members.iter().map(|&i| eval_linear(&coef, rel(el.centers[i]))).collect::<Vec<_>>())
+                        .filter(|v| bounded(v));
+                    match lin {
+                        Some(v) => {
+                            rep.linear_voxels += 1;
+                            v
+                        }
+                        None => {
+                            rep.constant_voxels += 1;
+                            vec![mat[v]; members.len()]
+                        }
                     }
-                    None => mat[v],
-                };
+                }
+            };
+            for (&i, val) in members.iter().zip(values) {
+                m[i] = val;
             }
         }
         // particles of dropped voxels

@@ -11,6 +11,7 @@ use pyo3::types::PyDict;
 #[pyclass(module = "ferrox._core")]
 pub struct FluidSim {
     sim: fl::FluidSim,
+    magnetics: Option<ferrox_coupling::FerrofluidMagnetics>,
     run_seconds: f64,
 }
 
@@ -65,7 +66,7 @@ impl FluidSim {
             bounds: (vec3("bounds_lo", &bounds_lo)?, vec3("bounds_hi", &bounds_hi)?),
         };
         let sim = fl::FluidSim::new(params, x, u, kind, nrm).map_err(to_py)?;
-        Ok(FluidSim { sim, run_seconds: 0.0 })
+        Ok(FluidSim { sim, magnetics: None, run_seconds: 0.0 })
     }
 
     /// Advances up to `steps` steps, stopping at `until_time` [s] if given (GIL released).
@@ -74,9 +75,67 @@ impl FluidSim {
     fn run(&mut self, py: Python<'_>, steps: u64, until_time: Option<f64>, check_every: u64) -> PyResult<u64> {
         let t = std::time::Instant::now();
         let sim = &mut self.sim;
-        let r = py.allow_threads(|| sim.run(steps, until_time, check_every, None));
+        let mag = self.magnetics.as_mut();
+        let r = py.allow_threads(|| match mag {
+            Some(m) => sim.run(steps, until_time, check_every, Some(m as &mut dyn fl::BodyForce)),
+            None => sim.run(steps, until_time, check_every, None),
+        });
         self.run_seconds += t.elapsed().as_secs_f64();
         r.map_err(to_py)
+    }
+
+    /// Makes the fluid a ferrofluid: every fluid particle a cube element (side = spacing) of
+    /// susceptibility `chi` in the sources of `system`. `solve`: "grouped" (voxels of edge
+    /// `voxel` [m], dropped below `min_particles`) or "direct"; `model`: "kelvin" or
+    /// "thesis"; a magnetic update every `every` steps; GMRES `tolerance`.
+    #[pyo3(signature = (system, chi, solve, voxel, min_particles, model, every, tolerance))]
+    #[allow(clippy::too_many_arguments)]
+    fn set_magnetics(&mut self, system: &crate::System, chi: f64, solve: &str, voxel: f64, min_particles: usize, model: &str, every: u64, tolerance: f64) -> PyResult<()> {
+        use ferrox_coupling::{FluidMagneticSolve, ForceModel};
+        let solve = match solve {
+            "grouped" => FluidMagneticSolve::Grouped { voxel, min_particles },
+            "direct" => FluidMagneticSolve::Direct,
+            other => return Err(PyValueError::new_err(format!("invalid magnetics.solve = {other:?}: allowed 'grouped' or 'direct'"))),
+        };
+        let model = match model {
+            "kelvin" => ForceModel::Kelvin,
+            "thesis" => ForceModel::Thesis,
+            other => return Err(PyValueError::new_err(format!("invalid magnetics.force = {other:?}: allowed 'kelvin' or 'thesis'"))),
+        };
+        if !(tolerance > 0.0 && tolerance < 1.0) {
+            return Err(PyValueError::new_err(format!("invalid magnetics.tolerance = {tolerance}: expected a number in (0, 1)")));
+        }
+        let mut opts = ferrox_magnetics::SolveOptions::default();
+        opts.gmres.tolerance = tolerance;
+        let spacing = self.sim.params.spacing;
+        let m = ferrox_coupling::FerrofluidMagnetics::new(system.sources.clone(), chi, spacing, solve, opts, model, every).map_err(to_py)?;
+        self.magnetics = Some(m);
+        Ok(())
+    }
+
+    /// Magnetization M [A/m] per particle at the last magnetic update (zero rows on walls;
+    /// empty before the first step).
+    #[getter]
+    fn magnetization<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.magnetics.as_ref().map(|m| m.m.clone()).unwrap_or_default())
+    }
+    /// Magnetic force density [N/m^3] per particle at the last step.
+    #[getter]
+    fn magnetic_force<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        out3(py, self.magnetics.as_ref().map(|m| m.force.clone()).unwrap_or_default())
+    }
+    /// Magnetic solves, last GMRES iterations / residual / elements, seconds in solve and force.
+    fn magnetic_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        if let Some(m) = &self.magnetics {
+            d.set_item("solves", m.solves)?;
+            d.set_item("iterations", m.last_iterations)?;
+            d.set_item("residual", m.last_residual)?;
+            d.set_item("elements", m.last_voxels)?;
+            d.set_item("solve_seconds", m.solve_seconds)?;
+            d.set_item("force_seconds", m.force_seconds)?;
+        }
+        Ok(d)
     }
 
     #[getter]
@@ -161,6 +220,11 @@ impl FluidSim {
         d.set_item("time", s.time)?;
         d.set_item("step", s.step)?;
         d.set_item("run_seconds", self.run_seconds)?;
+        if let Some(m) = &self.magnetics {
+            let (mm, last) = m.state();
+            d.set_item("mag_m", out3(py, mm))?;
+            d.set_item("mag_last_step", last.map(|v| v as i64).unwrap_or(-1))?;
+        }
         Ok(d)
     }
     fn set_state(&mut self, state: &Bound<'_, PyDict>) -> PyResult<()> {
@@ -170,6 +234,26 @@ impl FluidSim {
         let p: PyReadonlyArray1<f64> = get("p")?.extract()?;
         let s = fl::FluidState { x: rows3("x", &x)?, u: rows3("u", &u)?, p: p.as_array().to_vec(), time: get("time")?.extract()?, step: get("step")?.extract()? };
         self.run_seconds = get("run_seconds")?.extract()?;
+        if let Some(m) = self.magnetics.as_mut() {
+            let mm: PyReadonlyArray2<f64> = get("mag_m")?.extract()?;
+            let last: i64 = get("mag_last_step")?.extract()?;
+            m.set_state(rows3("mag_m", &mm)?, (last >= 0).then_some(last as u64));
+        }
         self.sim.set_state(s).map_err(to_py)
     }
+}
+
+/// The total magnetic force on a fluid body at rest, three ways, against the reaction on the
+/// magnets (see `ferrox_coupling::force_check`): a dict of 3-vectors [N].
+#[pyfunction]
+pub fn ferrofluid_force_check<'py>(py: Python<'py>, system: &crate::System, chi: f64, spacing: f64, positions: PyReadonlyArray2<f64>, area: PyReadonlyArray2<f64>, radius_factor: f64) -> PyResult<Bound<'py, PyDict>> {
+    let x = rows3("positions", &positions)?;
+    let a = rows3("area", &area)?;
+    let src = system.sources.clone();
+    let c = py.allow_threads(|| ferrox_coupling::force_check(src, chi, spacing, &x, &a, radius_factor)).map_err(to_py)?;
+    let d = PyDict::new(py);
+    for (k, v) in [("kelvin_volume", c.kelvin_volume), ("kelvin_half_layer", c.kelvin_half_layer), ("kelvin_traction", c.kelvin_traction), ("thesis", c.thesis), ("elementwise", c.elementwise), ("reference", c.reference)] {
+        d.set_item(k, v.to_vec().into_pyarray(py))?;
+    }
+    Ok(d)
 }

@@ -297,6 +297,7 @@ impl System {
         d.set_item("dropped_voxels", grep.dropped_voxels)?;
         d.set_item("particles_in_dropped_voxels", grep.particles_in_dropped_voxels)?;
         d.set_item("constant_voxels", grep.constant_voxels)?;
+        d.set_item("linear_voxels", grep.linear_voxels)?;
         d.set_item("seconds", t0.elapsed().as_secs_f64())?;
         Ok((d, Solved { sys, m }))
     }
@@ -391,6 +392,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Solved>()?;
     m.add_class::<dem::DemSim>()?;
     m.add_class::<fluid::FluidSim>()?;
+    m.add_function(wrap_pyfunction!(fluid::ferrofluid_force_check, m)?)?;
     m.add_function(wrap_pyfunction!(dem::random_insert, m)?)?;
     m.add("SolverError", m.py().get_type::<SolverError>())?;
     m.add("MU0", mag::MU0)?;

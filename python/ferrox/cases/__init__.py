@@ -62,7 +62,27 @@ def droplet():
     return _case_file("droplet")
 
 
-BUILTIN = {"thesis_check": thesis_check, "steel_balls": steel_balls, "bonded_magnet": bonded_magnet,
+def ferrofluid_dome():
+    """Thesis Sec. 3.2: a 5 mm ferrofluid layer rises into a dome over a cube magnet (0.5 mm spacing)."""
+    return _case_file("ferrofluid_dome")
+
+
+def ferrofluid_dome_coarse():
+    """The demo: the ferrofluid dome at 1 mm spacing (25,000 particles, a few minutes)."""
+    return _case_file("ferrofluid_dome_coarse")
+
+
+def ferrofluid_study_base():
+    """Thesis Sec. 3.3: one case of the depth x gap study (coarse: 40 mm cylinder, 0.5 mm spacing)."""
+    return _case_file("ferrofluid_study_base")
+
+
+# parameter studies for `ferrox sweep NAME` (study files, not cases)
+STUDIES = {"ferrofluid_study": __import__("pathlib").Path(__file__).resolve().parent / "files" / "ferrofluid_study.toml"}
+
+BUILTIN = {"ferrofluid_dome_coarse": ferrofluid_dome_coarse, "ferrofluid_dome": ferrofluid_dome,
+           "ferrofluid_study_base": ferrofluid_study_base,
+           "thesis_check": thesis_check, "steel_balls": steel_balls, "bonded_magnet": bonded_magnet,
            "dam_break": dam_break, "hydrostatic_tank": hydrostatic_tank, "droplet": droplet}
 
-__all__ = ["BUILTIN", "bonded_magnet", "dam_break", "droplet", "hydrostatic_tank", "steel_balls", "thesis_check"]
+__all__ = ["BUILTIN", "STUDIES", "ferrofluid_study_base", "bonded_magnet", "dam_break", "droplet", "ferrofluid_dome", "ferrofluid_dome_coarse", "hydrostatic_tank", "steel_balls", "thesis_check"]
