@@ -237,9 +237,10 @@ def _observe(case: FluidCase, sim: fl.FluidSimulation) -> dict:
         row["center_height_m"] = center_height(x, g.depth, h)
         r = np.hypot(x[:, 0], x[:, 1])
         rim = r > g.container_radius - 3 * h
-        # the free-surface level at the wall: mean top of the surface particles there
-        srf = sim.surface & rim if sim.step > 0 else rim
-        row["wall_level_change_m"] = float(x[srf, 2].max() + 0.5 * h - g.depth) if srf.any() else float("nan")
+        # the free-surface level at the wall: the mean top of the upward-facing surface
+        # particles within three spacings of it
+        srf = (sim.surface & rim & (x[:, 2] > 0.5 * g.depth)) if sim.step > 0 else (rim & (x[:, 2] > g.depth - h))
+        row["wall_level_change_m"] = float(x[srf, 2].mean() + 0.5 * h - g.depth) if srf.any() else float("nan")
         row["max_force_density_N_per_m3"] = float(np.linalg.norm(sim.magnetic_force, axis=1).max())
         st = sim.magnetic_stats()
         row["magnetic_iterations"] = int(st.get("iterations", 0))

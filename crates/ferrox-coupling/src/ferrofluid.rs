@@ -204,7 +204,6 @@ impl BodyForce for FerrofluidMagnetics {
         for (o, f) in out.iter_mut().zip(&force) {
             *o = *f;
         }
-        if std::env::var("FFDBG").is_ok() { let fm = force.iter().map(|v| dot(*v,*v).sqrt()).fold(0.0, f64::max); let mm = self.m.iter().map(|v| dot(*v,*v).sqrt()).fold(0.0, f64::max); eprintln!("step {} due {} max f {fm:.3e} max M {mm:.3e}", ctx.step, due); }
         self.force = force;
         self.force_seconds += t.elapsed().as_secs_f64();
         Ok(())

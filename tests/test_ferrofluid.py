@@ -1,0 +1,145 @@
+"""Ferrofluid (WLSM + MoM): the force density against an independent reference, the surface
+traction in the free-surface pressure, the dome case end to end (outputs, resume bit for bit),
+bad input refused."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ferrox as fx
+from ferrox.cli import main
+from ferrox.config import load_case
+from ferrox.fluidcase import run_fluid_case
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL_DOME = ["--set", "geometry.container_radius=0.006", "--set", "geometry.depth=0.002",
+              "--set", "geometry.wall_height=0.005", "--set", "fluid.spacing=0.0005",
+              "--set", "magnetics.magnet_gap=0.003", "--set", "magnetics.voxel=0.001",
+              "--set", "run.t_end=0.004", "--set", "run.output_every=0.001", "--set", "run.checkpoint_every=4"]
+
+
+def _slab(n, s, gap):
+    """A box of n[0] x n[1] x n[2] particles whose bottom is `gap` above the top of a 10 mm
+    cube magnet centred at the origin; centres and outward area vectors."""
+    idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
+    x = (idx + 0.5) * s
+    x[:, 0] -= n[0] * s / 2
+    x[:, 1] -= n[1] * s / 2
+    x[:, 2] += 0.005 + gap
+    area = np.zeros_like(x)
+    for d in range(3):
+        area[idx[:, d] == 0, d] -= s * s
+        area[idx[:, d] == n[d] - 1, d] += s * s
+    return x, area
+
+
+def test_total_force_against_the_reaction_on_the_magnet():
+    mag = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01,) * 3, polarization=(0, 0, 0.3))
+    m = fx.FerrofluidMagnetics([mag], chi=0.5, solve="direct")
+    x, a = _slab((12, 12, 4), 1e-3, 0.003)
+    c = fx.ferrofluid_force_check(m, x, a, spacing=1e-3)
+    ref = c["reference"][2]
+    assert ref < 0  # pulled toward the magnet
+    # each element in the field of all others: the reference to quadrature accuracy
+    assert c["elementwise"][2] / ref == pytest.approx(1.0, abs=1e-3)
+    # the Kelvin density + normal traction as the projection sees the body (to half a spacing
+    # beyond the outer particles): first order in the spacing, +8 % at 4 layers
+    fluid = (c["kelvin_volume"] + c["kelvin_half_layer"] + c["kelvin_traction"])[2]
+    assert abs(fluid / ref - 1) < 0.10
+    # the thesis's grad(M . H_i): about twice the reference (2 (1 + chi/3) x the Kelvin density)
+    assert c["thesis"][2] / ref > 1.5
+
+
+def test_surface_pressure_carries_the_magnetic_normal_traction():
+    # one step from rest of a flat layer without gravity in a uniform vertical field. The
+    # pressure is linear in its data: P = L(phi) + D(P_surface), phi the force potential
+    # (Kelvin: mu0 |M|^2 / (2 chi); thesis: c times that, c = 2 (1 + chi/3)) and D the
+    # free-surface condition's answer. The thesis's model imposes no traction, so
+    # P_kelvin - P_thesis / c = D(-mu0 M_n^2 / 2): at the top surface, minus the traction.
+    h, chi = 0.5e-3, 0.5
+    xf = fx.fluid_block((0, 0, 0), (0.008, 0.008, 0.002), h)
+    walls = fx.box_walls((0, 0, 0), (0.008, 0.008, 0.002), h, layers=3)
+    H0 = 1e5
+    res = {}
+    for model in ("kelvin", "thesis"):
+        m = fx.FerrofluidMagnetics(applied_H=(0, 0, H0), chi=chi, solve="direct", force=model)
+        sim = fx.FluidSimulation(xf, walls, spacing=h, density=1000.0, viscosity=1e-3, gravity=(0, 0, 0),
+                                 dt=1e-5, radius_factor=3.1, magnetics=m)
+        sim.run(1)
+        res[model] = (sim.pressure.copy(), sim.magnetization.copy(), sim.surface.copy())
+    p_k, m_k, srf = res["kelvin"]
+    p_t, m_t, _ = res["thesis"]
+    np.testing.assert_array_equal(m_k, m_t)  # the same magnetic solve
+    # the top face away from the side walls (particle identities kept: select on the lattice)
+    top = (xf[:, 2] > 0.002 - h) & (np.abs(xf[:, 0] - 0.004) < 0.0015) & (np.abs(xf[:, 1] - 0.004) < 0.0015)
+    assert srf[top].all()
+    mz = m_k[top, 2]
+    # a thin layer in a normal field: M ~ chi H0 / (1 + chi) (the layer's demagnetization)
+    assert mz.mean() == pytest.approx(chi * H0 / (1 + chi), rel=0.1)
+    c = 2 * (1 + chi / 3)
+    trac = fx.MU0 * mz ** 2 / 2
+    # 2 %: the traction varies by a few % over the face (more toward its edges); D, harmonic,
+    # carries those variations into the fluid with vertical gradients of that order, which
+    # move the surface particles' value from the condition's (imposed h/2 above them) by ~1 %
+    np.testing.assert_allclose((p_k - p_t / c)[top], -trac, rtol=0.02)
+
+
+def test_dome_case_runs_rises_and_resumes_bit_for_bit(tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert main(["run", "ferrofluid_dome_coarse", "--out", str(full), *SMALL_DOME]) == 0
+    for f in ("series.csv", "fluid.pvd", "center_height.png", "summary.json", "fluid_00004.vtu"):
+        assert (full / f).exists(), f
+    assert list(full.glob("section_*.png"))
+    s = np.genfromtxt(full / "series.csv", delimiter=",", names=True)
+    assert {"time_s", "center_height_m"} <= set(s.dtype.names)
+    assert s["center_height_m"][0] == pytest.approx(0.0, abs=1e-12)
+    # the magnet pulls the fluid down at the axis, the pressure it raises there lifts the
+    # surface: the centre rises from the first output on
+    assert np.all(s["center_height_m"][1:] > 0)
+    import meshio
+    v = meshio.read(full / "fluid_00004.vtu")
+    assert "magnetic_force_density_N_per_m3" in v.point_data and "magnetization_A_per_m" in v.point_data
+    assert np.abs(v.point_data["magnetic_force_density_N_per_m3"]).max() > 0
+    # interrupted after 6 steps (a checkpoint at step 4), resumed: the same outputs
+    case = load_case(ROOT / "cases" / "ferrofluid_dome_coarse.toml",
+                     [a for a in SMALL_DOME if a != "--set"])
+    r = run_fluid_case(case, part, echo=lambda m: None, stop_after=6)
+    assert r["status"] == "interrupted"
+    assert main(["resume", str(part)]) == 0
+    assert (full / "series.csv").read_text() == (part / "series.csv").read_text()
+    w = meshio.read(part / "fluid_00004.vtu")
+    assert np.array_equal(v.points, w.points)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"chi": 0.0}, "chi"),
+    ({"chi": 0.5, "solve": "fast"}, "solve"),
+    ({"chi": 0.5, "solve": "grouped"}, "voxel"),
+    ({"chi": 0.5, "solve": "direct", "force": "maxwell"}, "force"),
+    ({"chi": 0.5, "solve": "direct", "every": 0}, "every"),
+])
+def test_bad_magnetics_input_names_the_field(kwargs, field):
+    mag = fx.CuboidMagnet(center=(0, 0, -0.01), size=(0.01,) * 3, polarization=(0, 0, 0.3))
+    with pytest.raises(ValueError, match=field):
+        fx.FerrofluidMagnetics([mag], **kwargs)
+
+
+def test_voxel_below_spacing_is_refused():
+    mag = fx.CuboidMagnet(center=(0, 0, -0.01), size=(0.01,) * 3, polarization=(0, 0, 0.3))
+    m = fx.FerrofluidMagnetics([mag], chi=0.5, voxel=1e-4)
+    with pytest.raises(ValueError, match="voxel"):
+        fx.FluidSimulation(fx.fluid_block((0, 0, 0), (0.004, 0.004, 0.002), 5e-4), spacing=5e-4, magnetics=m)
+
+
+@pytest.mark.parametrize("override, field", [
+    ("magnetics.mu_r=0.5", "mu_r"),
+    ("geometry.depth=0.0047", "depth"),
+    ("magnetics.force='maxwell'", "force"),
+    ("magnetics=null", "magnetics"),
+])
+def test_bad_dome_case_is_refused_before_work(tmp_path, capsys, override, field):
+    out = tmp_path / "bad"
+    assert main(["run", "ferrofluid_dome_coarse", "--out", str(out), "--set", override]) == 2
+    assert field in capsys.readouterr().err
+    assert not out.exists()
