@@ -38,6 +38,12 @@ def test_study_validates_every_case_before_work(tmp_path):
     with pytest.raises(CaseError, match="depth"):
         # 4.2 mm is not a whole number of 0.5 mm particle layers
         expand(load_study(ROOT / "cases" / "ferrofluid_study.toml", ["grid.geometry.depth=[0.0042]"]))
+    with pytest.raises(CaseError, match="observable"):
+        expand(load_study(ROOT / "cases" / "ferrofluid_study.toml", ["observable='front_x_m'"]))
+    with pytest.raises(CaseError, match="same name"):
+        expand(load_study(ROOT / "cases" / "ferrofluid_study.toml", ["grid.geometry.depth=[0.005, 0.005]"]))
+    with pytest.raises(CaseError, match="title"):
+        load_study(ROOT / "cases" / "ferrofluid_study.toml", ["title.x=1"])
 
 
 def test_sweep_survives_a_worker_dying(tmp_path):
@@ -59,3 +65,18 @@ def test_sweep_survives_a_worker_dying(tmp_path):
     assert a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_a_changed_study_does_not_reuse_old_case_folders(tmp_path):
+    small = [a for a in SMALL if not a.startswith("grid.geometry.depth")] + ["grid.geometry.depth=[0.0025]",
+                                                                            "set.run.t_end=0.0004"]
+    first = run_sweep(load_study(ROOT / "cases" / "ferrofluid_study.toml", small), tmp_path / "s", workers=1,
+                      echo=lambda m: None)
+    assert set(first["status"].values()) == {"complete"}
+    again = run_sweep(load_study(ROOT / "cases" / "ferrofluid_study.toml", small), tmp_path / "s", workers=1,
+                      echo=lambda m: None)
+    assert all(r.get("reused") for r in again["results"].values())  # the same study: nothing rerun
+    changed = run_sweep(load_study(ROOT / "cases" / "ferrofluid_study.toml", small + ["set.fluid.viscosity=0.05"]),
+                        tmp_path / "s", workers=1, echo=lambda m: None)
+    (r,) = changed["results"].values()
+    assert r["status"] == "failed" and "different case" in r["error"]

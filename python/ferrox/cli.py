@@ -92,7 +92,13 @@ def _cmd_sweep(args) -> int:
         print(f"error: invalid --workers = {args.workers}: at least 1", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path("runs") / Path(args.study).stem
-    return _guarded(lambda: run_sweep(study, out, scheduler=args.scheduler, workers=args.workers))
+    result = {}
+    rc = _guarded(lambda: result.update(run_sweep(study, out, scheduler=args.scheduler, workers=args.workers)))
+    bad = [n for n, st in result.get("status", {}).items() if st != "complete"]
+    if rc == 0 and bad:
+        print(f"error: {len(bad)} of {len(result['status'])} cases did not complete: {', '.join(bad)}", file=sys.stderr)
+        return 3
+    return rc
 
 
 def _guarded(fn) -> int:

@@ -216,7 +216,7 @@ def load_case(source: str | Path | dict, overrides: list[str] | None = None, mod
         k, v = ov.split("=", 1)
         try:
             set_dotted(data, k.strip(), parse_value(v.strip()))
-        except (IndexError, ValueError, TypeError) as e:
+        except (IndexError, ValueError, TypeError, AttributeError) as e:
             raise CaseError(f"invalid --set {ov!r}: {e}") from None
     if not isinstance(source, dict):
         data.setdefault("base_dir", str(Path(source).resolve().parent))

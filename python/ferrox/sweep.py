@@ -77,7 +77,10 @@ def load_study(source: str | Path, overrides: list[str] | None = None) -> SweepS
         if "=" not in ov:
             raise CaseError(f"invalid --set {ov!r}: expected key=value")
         k, v = ov.split("=", 1)
-        set_dotted(data, k.strip(), parse_value(v.strip()))
+        try:
+            set_dotted(data, k.strip(), parse_value(v.strip()))
+        except (IndexError, ValueError, TypeError, AttributeError) as e:
+            raise CaseError(f"invalid --set {ov!r}: {e}") from None
     data.setdefault("base_dir", str(path.resolve().parent))
     # `--set grid.magnetics.magnet_gap=[...]` nests where the file has the flat key
     # "magnetics.magnet_gap": both become flat dotted keys, the override last
@@ -124,15 +127,33 @@ def expand(study: SweepStudy) -> list[tuple[str, dict, dict]]:
         for k, v in {**study.set, **params}.items():
             try:
                 set_dotted(data, k, v)
-            except (IndexError, ValueError, TypeError) as e:
+            except (IndexError, ValueError, TypeError, AttributeError) as e:
                 raise CaseError(f"invalid grid/set key {k!r}: {e}") from None
-        name = "_".join(f"{_label(k)}={v:g}" if isinstance(v, (int, float)) else f"{_label(k)}={v}" for k, v in params.items())
+        for k, v in params.items():
+            if not isinstance(v, (int, float, str)) or isinstance(v, bool):
+                raise CaseError(f"invalid grid value {k} = {v!r}: numbers or strings")
+        name = "_".join(f"{_label(k)}={v:.12g}" if isinstance(v, (int, float)) else f"{_label(k)}={v}" for k, v in params.items())
+        if any(ch in name for ch in "/\\ ,"):
+            raise CaseError(f"invalid grid: case name {name!r} would contain '/', '\\', ' ' or ','")
         try:
             case = load_case(data)
         except CaseError as e:
             raise CaseError(f"case {name}: {e}") from None
         out.append((name, params, case.model_dump(exclude_none=True)))
+    names = [n for n, _, _ in out]
+    if len(set(names)) != len(names):
+        raise CaseError(f"invalid grid: two cases have the same name ({[n for n in names if names.count(n) > 1][0]})")
+    if study.observable not in _OBSERVABLES.get(out[0][2].get("scenario", ""), {study.observable}):
+        raise CaseError(f"invalid observable = {study.observable!r}: scenario '{out[0][2].get('scenario')}' writes "
+                        f"{sorted(_OBSERVABLES[out[0][2]['scenario']])}")
     return out
+
+
+# series.csv columns of each fluid scenario (for checking a study's observable up front)
+_COMMON = {"time_s", "kinetic_energy_J", "max_speed_m_per_s", "pressure_iterations"}
+_OBSERVABLES = {"dome": _COMMON | {"center_height_m", "wall_level_change_m", "max_force_density_N_per_m3", "magnetic_iterations"},
+                "dam_break": _COMMON | {"front_x_m", "T", "Z"}, "tank": _COMMON | {"max_pressure_error_Pa"},
+                "droplet": _COMMON | {"deformation_m2", "interior_pressure_Pa"}}
 
 
 def run_one(name: str, case_data: dict, folder: str, die_after_steps: int | None = None,
@@ -143,18 +164,25 @@ def run_one(name: str, case_data: dict, folder: str, die_after_steps: int | None
     from .config import load_case as _load
     from .fluidcase import run_fluid_case
     out = Path(folder)
-    summary_file = out / "summary.json"
-    if summary_file.exists():
-        s = json.loads(summary_file.read_text())
-        if s.get("status") == "complete":
-            return {"name": name, "status": "complete", "reused": True}
     case = _load(case_data)
+    resolved = out / "case.resolved.toml"
+    if resolved.exists():
+        # a folder of an earlier run: continue or reuse it only if it ran this very case
+        import tomllib
+        norm = lambda d: json.loads(json.dumps(d))  # noqa: E731 - tuples and lists alike
+        if norm(tomllib.loads(resolved.read_text())) != norm(case.model_dump(exclude_none=True, exclude={"base_dir"})):
+            raise ValueError(f"case folder {out} holds a run of a different case (the study changed); "
+                             "give the sweep another --out")
+        summary_file = out / "summary.json"
+        if summary_file.exists() and json.loads(summary_file.read_text()).get("status") == "complete":
+            return {"name": name, "status": "complete", "reused": True}
     resume = (out / "checkpoint.npz").exists()
     if die_after_steps is not None and die_marker is not None and not Path(die_marker).exists():
         Path(die_marker).write_text("died once\n")
         r = run_fluid_case(case, out, echo=lambda m: None, progress=False, resume=resume, stop_after=die_after_steps)
         if r.get("status") == "interrupted":
             os._exit(17)  # the worker process dies with the task unfinished
+        return {"name": name, "status": r.get("status", "complete"), "resumed": resume, "pid": os.getpid()}
     t0 = time.perf_counter()
     try:
         s = run_fluid_case(case, out, echo=lambda m: None, progress=False, resume=resume)
@@ -190,12 +218,23 @@ def run_sweep(study: SweepStudy, out: str | Path, scheduler: str | None = None, 
     if scheduler is None:
         n_cpu = os.cpu_count() or 1
         workers = workers or max(1, min(len(cases), n_cpu // 2))
-        # each worker's Rust thread pool gets its share of the cores
-        os.environ["RAYON_NUM_THREADS"] = str(max(1, n_cpu // workers))
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        # each worker's Rust thread pool gets its share of the cores (the workers inherit the
+        # variable when they start; this process's own value is put back)
+        threads = str(max(1, n_cpu // workers))
+        before = os.environ.get("RAYON_NUM_THREADS")
+        os.environ["RAYON_NUM_THREADS"] = threads
+        try:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+        finally:
+            if before is None:
+                os.environ.pop("RAYON_NUM_THREADS", None)
+            else:
+                os.environ["RAYON_NUM_THREADS"] = before
         client = Client(cluster)
-        echo(f"  local Dask cluster: {workers} workers x {os.environ['RAYON_NUM_THREADS']} threads")
+        echo(f"  local Dask cluster: {workers} workers x {threads} threads")
     else:
+        if workers is not None:
+            echo(f"  note: --workers {workers} is ignored with --scheduler (the cluster has its own workers)")
         client = Client(scheduler)
         echo(f"  Dask scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers")
     t0 = time.perf_counter()
@@ -237,9 +276,12 @@ def run_sweep(study: SweepStudy, out: str | Path, scheduler: str | None = None, 
         folder = out / "cases" / name
         if (folder / "series.csv").exists():
             s = _series(folder)
-            if obs not in s:
-                raise ValueError(f"invalid observable = {obs!r}: series.csv has {sorted(s)}")
             y = s[obs]
+            if not np.isfinite(y).any():
+                table[f"max_{obs}"].append(math.nan)
+                table["time_of_max_s"].append(math.nan)
+                table[f"final_{obs}"].append(math.nan)
+                continue
             k = int(np.nanargmax(y))
             table[f"max_{obs}"].append(float(y[k]))
             table["time_of_max_s"].append(float(s["time_s"][k]))

@@ -178,7 +178,8 @@ impl BodyForce for FerrofluidMagnetics {
         let n = ctx.x.len();
         let due = match self.last_solve_step {
             None => true,
-            Some(s) => ctx.step >= s + self.every || self.m.len() != n,
+            // (a step before the last solve: the fluid was put back to an earlier state)
+            Some(s) => ctx.step < s || ctx.step >= s + self.every || self.m.len() != n,
         };
         if due {
             let fl: Vec<usize> = (0..n).filter(|&i| ctx.kind[i] == FLUID).collect();

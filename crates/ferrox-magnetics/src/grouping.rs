@@ -147,6 +147,13 @@ impl MagneticSystem {
             full_flag.push(is_full);
         }
         rep.voxels = kept.len();
+        if kept.is_empty() {
+            return Err(FerroxError::invalid(
+                "min_particles",
+                gopts.min_particles,
+                format!("at most the fullest voxel's particle count: every voxel of {} m holds fewer particles, so all were dropped", h),
+            ));
+        }
         // the coarse system: the sources, the blocks as they are, the voxels as one set
         let mut coarse = Elements::default();
         let mut block_map: Vec<(usize, usize)> = Vec::new(); // (coarse start, original start) per block
@@ -238,10 +245,13 @@ impl MagneticSystem {
                     hi_v[d] = hi_v[d].max(v[d]);
                 }
             }
+            // (a component that is zero up to noise, e.g. by symmetry, gets a margin from the
+            // vectors' size so that its noise cannot reject a fit good in the others)
+            let size = vals.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).fold(0.0, f64::max);
             let bounded = |vals_at: &[Vec3]| {
                 vals_at.iter().all(|v| {
                     (0..3).all(|d| {
-                        let margin = 0.25 * (hi_v[d] - lo_v[d]) + 1e-12 * lo_v[d].abs().max(hi_v[d].abs());
+                        let margin = 0.25 * (hi_v[d] - lo_v[d]) + 0.01 * size;
                         v[d] >= lo_v[d] - margin && v[d] <= hi_v[d] + margin
                     })
                 })

@@ -233,13 +233,22 @@ impl FluidSim {
         let u: PyReadonlyArray2<f64> = get("u")?.extract()?;
         let p: PyReadonlyArray1<f64> = get("p")?.extract()?;
         let s = fl::FluidState { x: rows3("x", &x)?, u: rows3("u", &u)?, p: p.as_array().to_vec(), time: get("time")?.extract()?, step: get("step")?.extract()? };
-        self.run_seconds = get("run_seconds")?.extract()?;
-        if let Some(m) = self.magnetics.as_mut() {
-            let mm: PyReadonlyArray2<f64> = get("mag_m")?.extract()?;
-            let last: i64 = get("mag_last_step")?.extract()?;
-            m.set_state(rows3("mag_m", &mm)?, (last >= 0).then_some(last as u64));
+        let run_seconds: f64 = get("run_seconds")?.extract()?;
+        let mag = match self.magnetics.is_some() {
+            true => {
+                let mm: PyReadonlyArray2<f64> = get("mag_m")?.extract()?;
+                let last: i64 = get("mag_last_step")?.extract()?;
+                Some((rows3("mag_m", &mm)?, (last >= 0).then_some(last as u64)))
+            }
+            false => None,
+        };
+        // the fluid first (it validates the state), then the magnetic side
+        self.sim.set_state(s).map_err(to_py)?;
+        self.run_seconds = run_seconds;
+        if let (Some(m), Some((mm, last))) = (self.magnetics.as_mut(), mag) {
+            m.set_state(mm, last);
         }
-        self.sim.set_state(s).map_err(to_py)
+        Ok(())
     }
 }
 

@@ -20,7 +20,7 @@ import numpy as np
 import ferrox as fx
 from ferrox.io import write_text
 from ferrox.plot import line_plot
-from ferrox.validation import dem, fluid
+from ferrox.validation import dem, ferrofluid, fluid
 from ferrox.validation import reference as ref
 
 
@@ -176,7 +176,8 @@ def main():
              ("lattice_sphere", lambda: lattice_sphere(out)), ("thesis_check", lambda: thesis_check(out)),
              ("soft_iron", soft_iron), ("dem_restitution", dem.restitution_vs_resolution),
              ("dem_energy", dem.energy_drift), ("fluid_hydrostatic", fluid.hydrostatic),
-             ("fluid_droplets", fluid.droplets), ("fluid_dam_break", fluid.dam_break)]
+             ("fluid_droplets", fluid.droplets), ("fluid_dam_break", fluid.dam_break),
+             ("ferrofluid_force", ferrofluid.force), ("ferrofluid_dome", lambda: ferrofluid.dome(out))]
     only = set(filter(None, a.only.split(",")))
     for name, fn in parts:
         if only and name not in only:

@@ -1,0 +1,108 @@
+"""Full-size ferrofluid validations (``make validate --only ferrofluid_force,ferrofluid_dome``):
+the total magnetic force on a fluid body at rest against the reaction on the magnet at two
+resolutions, and the coarse dome (the demo case) to 0.1 s under two readings of the thesis's
+magnet placement."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import ferrox as fx
+
+
+def slab(n, s, gap):
+    """Centres and outward area vectors of a box of n particles (spacing s) whose bottom is
+    ``gap`` above the top of a 10 mm cube magnet centred at the origin."""
+    idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
+    x = (idx + 0.5) * s
+    x[:, 0] -= n[0] * s / 2
+    x[:, 1] -= n[1] * s / 2
+    x[:, 2] += 0.005 + gap
+    area = np.zeros_like(x)
+    for d in range(3):
+        area[idx[:, d] == 0, d] -= s * s
+        area[idx[:, d] == n[d] - 1, d] += s * s
+    return x, area
+
+
+def force() -> dict:
+    mag = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01,) * 3, polarization=(0, 0, 0.3))
+    m = fx.FerrofluidMagnetics([mag], chi=0.5, solve="direct")
+    rows = []
+    for n, s in (((12, 12, 4), 1e-3), ((24, 24, 8), 5e-4)):
+        x, a = slab(n, s, 0.003)
+        c = fx.ferrofluid_force_check(m, x, a, spacing=s)
+        ref = float(c["reference"][2])
+        rows.append({"spacing_m": s, "particles": len(x), "reference_N": ref,
+                     "elementwise_rel": float(c["elementwise"][2] / ref - 1),
+                     "kelvin_as_fluid_rel": float((c["kelvin_volume"] + c["kelvin_half_layer"] + c["kelvin_traction"])[2] / ref - 1),
+                     "kelvin_to_centres_rel": float((c["kelvin_volume"] + c["kelvin_traction"])[2] / ref - 1),
+                     "traction_share": float(c["kelvin_traction"][2] / ref),
+                     "thesis_rel": float(c["thesis"][2] / ref - 1)})
+    return {"rows": rows}
+
+
+def dome(out: Path) -> dict:
+    from ferrox.cases import ferrofluid_dome_coarse
+    from ferrox.config import load_case
+    from ferrox.fluidcase import run_fluid_case
+    res = {}
+    for tag, sets in (("gap 10 mm to the magnet's top face", []),
+                      ("gap 5 mm (the magnet's centre 10 mm below)", ["magnetics.magnet_gap=0.005"]),
+                      ("thesis force, gap 10 mm", ["magnetics.force='thesis'"])):
+        case = load_case(ferrofluid_dome_coarse().model_dump(exclude_none=True), sets)
+        folder = out / ("dome_" + "".join(ch if ch.isalnum() else "_" for ch in tag)[:40])
+        s = run_fluid_case(case, folder, echo=lambda m: None, progress=False)
+        tab = np.genfromtxt(folder / "series.csv", delimiter=",", names=True)
+        t, c = tab["time_s"], tab["center_height_m"]
+        res[tag] = {"status": s["status"], "center_height_mm_at_0.05s": float(np.interp(0.05, t, c) * 1e3),
+                    "center_height_mm_at_0.1s": float(c[-1] * 1e3), "max_center_height_mm": float(c.max() * 1e3),
+                    "wall_level_change_mm_at_0.1s": float(tab["wall_level_change_m"][-1] * 1e3),
+                    "run_seconds": s["timings_s"]["run"]}
+    return res
+
+
+def equilibrium(spacing=1e-3, radius=0.02, depth=0.005, gap=0.005, t_end=0.6, viscosity=0.09, out: Path | None = None) -> dict:
+    """The dome at rest: with the fluid settled, the free surface is an equipotential of
+    rho g z - phi - mu0 M_n^2 / 2 + gamma kappa (phi = mu0 |M|^2 / (2 chi), the Kelvin
+    potential; the normal traction and capillary pressure from the surface condition). The
+    spread of that sum over the upward-facing free surface, against the spread of its magnetic
+    part (what lifts the surface), measures how well the coupled steady state balances."""
+    import time as _time
+    chi, rho, gamma = 0.5, 1400.0, 0.03
+    x = fx.cylinder_fluid((0, 0, 0), radius, depth, spacing)
+    w = fx.cylinder_walls((0, 0, 0), radius, 3 * depth, spacing, layers=4)
+    mag = fx.CuboidMagnet(center=(0, 0, -gap - 0.005), size=(0.01,) * 3, polarization=(0, 0, 0.5))
+    sim = fx.FluidSimulation(x, w, spacing=spacing, density=rho, viscosity=viscosity, surface_tension=gamma,
+                             gravity=(0, 0, -9.8), radius_factor=3.1,
+                             magnetics=fx.FerrofluidMagnetics([mag], chi=chi, voxel=2 * spacing))
+    t0 = _time.perf_counter()
+    hist = []
+    while sim.time < t_end:
+        sim.run(until=min(t_end, sim.time + 0.05))
+        hist.append((sim.time, float(np.linalg.norm(sim.velocities, axis=1).max())))
+    xs, m = sim.positions, sim.magnetization
+    r = np.hypot(xs[:, 0], xs[:, 1])
+    top = sim.surface & (xs[:, 2] > 0.5 * depth) & (r < radius - 4 * spacing)
+    nz = np.zeros(len(xs))
+    nz[top] = 1.0  # upward normal (the dome's slopes are a few degrees)
+    phi = fx.MU0 * (m ** 2).sum(1) / (2 * chi)
+    trac = fx.MU0 * m[:, 2] ** 2 / 2
+    z_top = xs[:, 2] + 0.5 * spacing
+    mag_part = phi + trac
+    total = rho * 9.8 * z_top - mag_part + gamma * sim.curvature
+    c = center_height_of(xs, depth, spacing)
+    return {"spacing_m": spacing, "fluid": len(x), "t_end_s": t_end, "wall_seconds": _time.perf_counter() - t0,
+            "max_speed_history": hist, "center_height_mm": c * 1e3,
+            "magnetic_part_spread_Pa": float(np.ptp(mag_part[top])),
+            "gravity_part_spread_Pa": float(np.ptp(rho * 9.8 * z_top[top])),
+            "balance_spread_Pa": float(np.ptp(total[top])),
+            "balance_rms_Pa": float(np.std(total[top])),
+            "surface_particles": int(top.sum())}
+
+
+def center_height_of(x, depth, spacing):
+    from ferrox.fluidcase import center_height
+    return center_height(x, depth, spacing)
