@@ -16,12 +16,13 @@ import argparse
 import json
 import os
 import resource
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from each_in_process import run_each  # noqa: E402
 ROOT = HERE.parent
 
 
@@ -69,15 +70,7 @@ def main():
     if a.one is not None:
         print(json.dumps(one(a.one, a.steps)))
         return
-    rows = []
-    for s in a.spacings.split(","):
-        out = subprocess.run([sys.executable, __file__, "--one", s, "--steps", str(a.steps)], capture_output=True, text=True)
-        if out.returncode != 0:
-            rows.append({"spacing_m": float(s), "error": out.stderr[-800:]})
-            print(rows[-1], flush=True)
-            continue
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        print(rows[-1], flush=True)
+    rows = run_each(__file__, a.spacings.split(","), a.steps, "spacing_m")
     res = HERE / "results"
     res.mkdir(exist_ok=True)
     (res / "ferrofluid_step.json").write_text(json.dumps(rows, indent=1))

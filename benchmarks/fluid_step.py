@@ -12,12 +12,13 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from each_in_process import run_each  # noqa: E402
 
 
 def one(n_fluid: float, steps: int) -> dict:
@@ -56,14 +57,7 @@ def main():
     if a.one is not None:
         print(json.dumps(one(a.one, a.steps)))
         return
-    rows = []
-    for s in a.sizes.split(","):
-        out = subprocess.run([sys.executable, __file__, "--one", s, "--steps", str(a.steps)], capture_output=True, text=True)
-        if out.returncode != 0:
-            rows.append({"requested": float(s), "error": out.stderr[-500:]})
-            continue
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        print(rows[-1], flush=True)
+    rows = run_each(__file__, a.sizes.split(","), a.steps, "requested")
     res = HERE / "results"
     res.mkdir(exist_ok=True)
     (res / "fluid_step.json").write_text(json.dumps(rows, indent=1))

@@ -11,6 +11,7 @@ import ferrox as fx
 from ferrox.cli import main
 from ferrox.config import load_case
 from ferrox.fluidcase import run_fluid_case
+from ferrox.validation.ferrofluid import slab
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_DOME = ["--set", "geometry.container_radius=0.006", "--set", "geometry.depth=0.002",
@@ -19,25 +20,10 @@ SMALL_DOME = ["--set", "geometry.container_radius=0.006", "--set", "geometry.dep
               "--set", "run.t_end=0.004", "--set", "run.output_every=0.001", "--set", "run.checkpoint_every=4"]
 
 
-def _slab(n, s, gap):
-    """A box of n[0] x n[1] x n[2] particles whose bottom is `gap` above the top of a 10 mm
-    cube magnet centred at the origin; centres and outward area vectors."""
-    idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
-    x = (idx + 0.5) * s
-    x[:, 0] -= n[0] * s / 2
-    x[:, 1] -= n[1] * s / 2
-    x[:, 2] += 0.005 + gap
-    area = np.zeros_like(x)
-    for d in range(3):
-        area[idx[:, d] == 0, d] -= s * s
-        area[idx[:, d] == n[d] - 1, d] += s * s
-    return x, area
-
-
 def test_total_force_against_the_reaction_on_the_magnet():
     mag = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01,) * 3, polarization=(0, 0, 0.3))
     m = fx.FerrofluidMagnetics([mag], chi=0.5, solve="direct")
-    x, a = _slab((12, 12, 4), 1e-3, 0.003)
+    x, a = slab((12, 12, 4), 1e-3, 0.003)
     c = fx.ferrofluid_force_check(m, x, a, spacing=1e-3)
     ref = c["reference"][2]
     assert ref < 0  # pulled toward the magnet

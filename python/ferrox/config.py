@@ -195,6 +195,18 @@ def parse_value(text: str):
         return text
 
 
+def apply_overrides(data: dict, overrides: list[str] | None):
+    """Applies ``--set key=value`` overrides to a parsed case or study, in order."""
+    for ov in overrides or []:
+        if "=" not in ov:
+            raise CaseError(f"invalid --set {ov!r}: expected key=value")
+        k, v = ov.split("=", 1)
+        try:
+            set_dotted(data, k.strip(), parse_value(v.strip()))
+        except (IndexError, ValueError, TypeError, AttributeError) as e:
+            raise CaseError(f"invalid --set {ov!r}: {e}") from None
+
+
 def load_case(source: str | Path | dict, overrides: list[str] | None = None, model=None):
     """Reads, overrides and validates a case. The schema is ``model``, or chosen by the
     case's ``kind``: "field" (default, :class:`FieldCase`), "powder"
@@ -210,14 +222,7 @@ def load_case(source: str | Path | dict, overrides: list[str] | None = None, mod
         except tomllib.TOMLDecodeError as e:
             raise CaseError(f"{path}: not valid TOML: {e}") from None
         name = str(path)
-    for ov in overrides or []:
-        if "=" not in ov:
-            raise CaseError(f"invalid --set {ov!r}: expected key=value")
-        k, v = ov.split("=", 1)
-        try:
-            set_dotted(data, k.strip(), parse_value(v.strip()))
-        except (IndexError, ValueError, TypeError, AttributeError) as e:
-            raise CaseError(f"invalid --set {ov!r}: {e}") from None
+    apply_overrides(data, overrides)
     if not isinstance(source, dict):
         data.setdefault("base_dir", str(Path(source).resolve().parent))
     if model is None:

@@ -198,15 +198,8 @@ class PowderMagnetics:
     def __init__(self, sources=(), applied_H=None, applied_B=None, chi=None, polarization=None,
                  gradient="analytic", gradient_delta=0.1, resolve_displacement=0.02, tolerance=1e-8,
                  forces=True, saturation=None, saturation_mode="secant"):
-        from .magnetics import MU0, BoxConductor, CircularCoil, CuboidMagnet, RectangularCoil, SphereMagnet
-        self.sources = list(sources)
-        for i, src in enumerate(self.sources):
-            if not isinstance(src, (CuboidMagnet, SphereMagnet, BoxConductor, RectangularCoil, CircularCoil)):
-                raise ValueError(f"invalid magnetics.sources[{i}] = {type(src).__name__}: expected a magnet, conductor or coil")
-        if applied_H is not None and applied_B is not None:
-            raise ValueError("give applied_H [A/m] or applied_B [T], not both")
-        self.applied_H = (np.zeros(3) if applied_H is None and applied_B is None else
-                          _vec3("applied_H", applied_H) if applied_H is not None else _vec3("applied_B", applied_B) / MU0)
+        from .magnetics import external_sources
+        self.sources, self.applied_H = external_sources(sources, applied_H, applied_B)
         if chi is None and polarization is None:
             raise ValueError("PowderMagnetics needs chi (soft particles) or polarization (permanent particles)")
         self.chi = chi
@@ -224,12 +217,8 @@ class PowderMagnetics:
         self.saturation_mode = saturation_mode
 
     def _attach(self, sim, n):
-        from .magnetics import MU0
-        core = _core.System()
-        for src in self.sources:
-            src._add(core)
-        if np.any(self.applied_H != 0):
-            core.add_uniform_field(self.applied_H)
+        from .magnetics import MU0, core_sources
+        core = core_sources(self.sources, self.applied_H)
         chi = np.zeros(n) if self.chi is None else _per_particle("chi", self.chi, n)
         if np.any(chi < 0):
             raise ValueError(f"invalid chi: {chi.min()} < 0; soft particles have chi > 0 (0: not soft)")

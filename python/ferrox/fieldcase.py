@@ -29,18 +29,25 @@ def _component(name: str, B: np.ndarray, H: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a, axis=1) if idx is None else a[:, idx]
 
 
-def build_system(case: FieldCase) -> tuple[mg.MagneticSystem, list, list]:
+def sources_from_specs(magnets, conductors, coils, dz: float = 0.0) -> list:
+    """Source objects of magnet, conductor and coil specs; magnets moved by ``dz`` along z."""
     sources: list = []
-    for m in case.magnets:
-        sources.append(mg.CuboidMagnet(m.center, m.size, m.polarization, remanence=m.remanence,
-                                       coercivity=m.coercivity, direction=m.direction, name=m.name))
-    for c in case.conductors:
+    for m in magnets:
+        sources.append(mg.CuboidMagnet([m.center[0], m.center[1], m.center[2] + dz], m.size, m.polarization,
+                                       remanence=m.remanence, coercivity=m.coercivity, direction=m.direction,
+                                       name=m.name))
+    for c in conductors:
         sources.append(mg.BoxConductor(c.center, c.size, c.current_density, name=c.name))
-    for c in case.coils:
+    for c in coils:
         if c.kind == "circular":
             sources.append(mg.CircularCoil(c.center, c.radius, c.width, c.height, c.current, c.segments, name=c.name))
         else:
             sources.append(mg.RectangularCoil(c.center, c.inner, c.width, c.height, c.current, name=c.name))
+    return sources
+
+
+def build_system(case: FieldCase) -> tuple[mg.MagneticSystem, list, list]:
+    sources = sources_from_specs(case.magnets, case.conductors, case.coils)
     bodies = [mg.SoftBlock(b.center, b.size, b.chi, b.cells, name=b.name) for b in case.blocks]
     bodies += [_element_set(e, Path(case.base_dir)) for e in case.element_sets]
     return mg.MagneticSystem(sources=sources, bodies=bodies, applied_H=case.applied_H), sources, bodies

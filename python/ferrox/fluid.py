@@ -174,15 +174,8 @@ class FerrofluidMagnetics:
     def __init__(self, sources=(), applied_H=None, applied_B=None, *, chi: float, solve: str = "grouped",
                  voxel: float | None = None, min_particles: int = 1, force: str = "kelvin", every: int = 1,
                  tolerance: float = 1e-8):
-        from .magnetics import MU0, BoxConductor, CircularCoil, CuboidMagnet, RectangularCoil, SphereMagnet
-        self.sources = list(sources)
-        for i, src in enumerate(self.sources):
-            if not isinstance(src, (CuboidMagnet, SphereMagnet, BoxConductor, RectangularCoil, CircularCoil)):
-                raise ValueError(f"invalid magnetics.sources[{i}] = {type(src).__name__}: expected a magnet, conductor or coil")
-        if applied_H is not None and applied_B is not None:
-            raise ValueError("give applied_H [A/m] or applied_B [T], not both")
-        self.applied_H = (np.zeros(3) if applied_H is None and applied_B is None else
-                          _vec3("applied_H", applied_H) if applied_H is not None else _vec3("applied_B", applied_B) / MU0)
+        from .magnetics import external_sources
+        self.sources, self.applied_H = external_sources(sources, applied_H, applied_B)
         if not self.sources and not np.any(self.applied_H != 0):
             raise ValueError("invalid magnetics: no sources and no applied field")
         self.chi = _scalar("chi", chi, lo=0.0, lo_open=True)
@@ -206,12 +199,8 @@ class FerrofluidMagnetics:
         self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
 
     def _core_system(self):
-        core = _core.System()
-        for src in self.sources:
-            src._add(core)
-        if np.any(self.applied_H != 0):
-            core.add_uniform_field(self.applied_H)
-        return core
+        from .magnetics import core_sources
+        return core_sources(self.sources, self.applied_H)
 
     def _attach(self, sim, spacing):
         if self.solve == "grouped" and self.voxel < spacing:

@@ -163,8 +163,8 @@ def build(case: FluidCase):
 
 
 def magnet_sources(case: FluidCase) -> list:
-    """The sources of the case's magnetics section, moved by ``magnet_gap`` if set."""
-    from . import magnetics as mg
+    """The sources of the case's magnetics section, the magnets moved by ``magnet_gap`` if set."""
+    from .fieldcase import sources_from_specs
     m = case.magnetics
     shift = 0.0
     if m.magnet_gap is not None:
@@ -172,19 +172,7 @@ def magnet_sources(case: FluidCase) -> list:
             raise ValueError("invalid magnetics.magnet_gap: no magnets to place")
         top = max(s.center[2] + s.size[2] / 2 for s in m.magnets)
         shift = -m.magnet_gap - top
-    src = []
-    for s in m.magnets:
-        c = [s.center[0], s.center[1], s.center[2] + shift]
-        src.append(mg.CuboidMagnet(c, s.size, s.polarization, remanence=s.remanence, coercivity=s.coercivity,
-                                   direction=s.direction, name=s.name))
-    for c in m.conductors:
-        src.append(mg.BoxConductor(c.center, c.size, c.current_density, name=c.name))
-    for c in m.coils:
-        if c.kind == "circular":
-            src.append(mg.CircularCoil(c.center, c.radius, c.width, c.height, c.current, c.segments, name=c.name))
-        else:
-            src.append(mg.RectangularCoil(c.center, c.inner, c.width, c.height, c.current, name=c.name))
-    return src
+    return sources_from_specs(m.magnets, m.conductors, m.coils, dz=shift)
 
 
 def _ferrofluid(case: FluidCase) -> fl.FerrofluidMagnetics | None:

@@ -385,3 +385,29 @@ class MagneticSolution:
         """Net magnetic torque [N m] on ``body`` about the point ``about`` [m]."""
         _, t = self.element_forces(body, about)
         return t.sum(axis=0)
+
+
+def external_sources(sources, applied_H=None, applied_B=None) -> tuple[list, np.ndarray]:
+    """Checks a coupling's sources (magnets, conductors, coils) and its uniform applied field
+    (``applied_H`` [A/m] or ``applied_B`` [T] = mu0 H, at most one); returns (sources, H)."""
+    sources = list(sources)
+    for i, src in enumerate(sources):
+        if not isinstance(src, (CuboidMagnet, SphereMagnet, BoxConductor, RectangularCoil, CircularCoil)):
+            raise ValueError(f"invalid magnetics.sources[{i}] = {type(src).__name__}: expected a magnet, conductor or coil")
+    if applied_H is not None and applied_B is not None:
+        raise ValueError("give applied_H [A/m] or applied_B [T], not both")
+    if applied_H is None and applied_B is None:
+        return sources, np.zeros(3)
+    if applied_H is not None:
+        return sources, _vec3("applied_H", applied_H)
+    return sources, _vec3("applied_B", applied_B) / MU0
+
+
+def core_sources(sources, applied_H) -> "_core.System":
+    """A Rust system holding just the sources and the applied field."""
+    core = _core.System()
+    for src in sources:
+        src._add(core)
+    if np.any(applied_H != 0):
+        core.add_uniform_field(applied_H)
+    return core

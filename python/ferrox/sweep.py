@@ -59,7 +59,7 @@ class SweepStudy(_Strict):
 
 
 def load_study(source: str | Path, overrides: list[str] | None = None) -> SweepStudy:
-    from .config import _format, parse_value
+    from .config import _format, apply_overrides
     import tomllib
     from pydantic import ValidationError
     path = Path(source)
@@ -73,14 +73,7 @@ def load_study(source: str | Path, overrides: list[str] | None = None) -> SweepS
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise CaseError(f"{path}: not valid TOML: {e}") from None
-    for ov in overrides or []:
-        if "=" not in ov:
-            raise CaseError(f"invalid --set {ov!r}: expected key=value")
-        k, v = ov.split("=", 1)
-        try:
-            set_dotted(data, k.strip(), parse_value(v.strip()))
-        except (IndexError, ValueError, TypeError, AttributeError) as e:
-            raise CaseError(f"invalid --set {ov!r}: {e}") from None
+    apply_overrides(data, overrides)
     data.setdefault("base_dir", str(path.resolve().parent))
     # `--set grid.magnetics.magnet_gap=[...]` nests where the file has the flat key
     # "magnetics.magnet_gap": both become flat dotted keys, the override last
