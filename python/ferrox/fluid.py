@@ -169,11 +169,14 @@ class FerrofluidMagnetics:
     bodies only). ``force``: ``"kelvin"`` (the Kelvin density mu0 (M . grad) H plus the normal
     traction mu0 M_n^2 / 2 on the free surface; the default) or ``"thesis"`` (grad(M . H_i)
     as the thesis writes it, no surface term; 2.3x the Kelvin density at chi = 0.5). The
-    magnetic solve runs every ``every`` fluid steps (magnetizations held between)."""
+    magnetic solve runs every ``every`` fluid steps (magnetizations held between).
+    ``formulation``: ``"potential"`` (default: the force, a gradient grad(phi), enters through
+    the free-surface pressure of the modified pressure P - phi; a fluid at rest stays at rest)
+    or ``"body-force"`` (grad(phi) in the predictor)."""
 
     def __init__(self, sources=(), applied_H=None, applied_B=None, *, chi: float, solve: str = "grouped",
                  voxel: float | None = None, min_particles: int = 1, force: str = "kelvin", every: int = 1,
-                 tolerance: float = 1e-8):
+                 tolerance: float = 1e-8, formulation: str = "potential"):
         from .magnetics import external_sources
         self.sources, self.applied_H = external_sources(sources, applied_H, applied_B)
         if not self.sources and not np.any(self.applied_H != 0):
@@ -197,6 +200,9 @@ class FerrofluidMagnetics:
             raise ValueError(f"invalid magnetics.every = {every}: >= 1 (fluid steps per magnetic update)")
         self.every = int(every)
         self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        if formulation not in ("potential", "body-force"):
+            raise ValueError(f"invalid magnetics.formulation = {formulation!r}: allowed 'potential' or 'body-force'")
+        self.formulation = formulation
 
     def _core_system(self):
         from .magnetics import core_sources
@@ -206,7 +212,7 @@ class FerrofluidMagnetics:
         if self.solve == "grouped" and self.voxel < spacing:
             raise ValueError(f"invalid magnetics.voxel = {self.voxel}: at least the particle spacing {spacing} m")
         sim.set_magnetics(self._core_system(), self.chi, self.solve, self.voxel, self.min_particles, self.force,
-                          self.every, self.tolerance)
+                          self.every, self.tolerance, self.formulation)
 
 
 def ferrofluid_force_check(magnetics: FerrofluidMagnetics, positions, area, spacing: float,
@@ -314,11 +320,19 @@ class FluidSimulation:
 
     @property
     def pressure(self) -> np.ndarray:
-        """Fluid particle pressure [Pa] (gauge: 0 is the ambient)."""
-        return self._sim.pressure[: self.n_fluid]
+        """Fluid particle pressure [Pa] (gauge: 0 is the ambient). For a ferrofluid in the
+        potential formulation the solve is for P - phi; this returns P."""
+        p = self._sim.pressure[: self.n_fluid]
+        if self._sim.modified_pressure:
+            phi = self._sim.magnetic_potential
+            if len(phi):
+                p = p + phi[: self.n_fluid]
+        return p
 
     @property
     def wall_pressure(self) -> np.ndarray:
+        """Wall particle pressure [Pa] (for a ferrofluid in the potential formulation the
+        modified P - phi)."""
         return self._sim.pressure[self.n_fluid:]
 
     @property

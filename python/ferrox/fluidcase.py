@@ -73,6 +73,8 @@ class FerrofluidSpec(_Strict):
     force: Literal["kelvin", "thesis"] = Field("kelvin", description="Kelvin density + surface traction, or the thesis's grad(M.H)")
     every: int = Field(1, ge=1, description="fluid steps per magnetic solve")
     tolerance: float = Field(1e-8, gt=0, lt=1, description="GMRES relative residual")
+    formulation: Literal["potential", "body-force"] = Field(
+        "potential", description="the force through the free-surface pressure of P - phi, or grad(phi) as a body force")
 
     @model_validator(mode="after")
     def _sources(self):
@@ -184,7 +186,7 @@ def _ferrofluid(case: FluidCase) -> fl.FerrofluidMagnetics | None:
         raise ValueError(f"invalid magnetics.voxel = {voxel}: at least fluid.spacing = {case.fluid.spacing} m")
     return fl.FerrofluidMagnetics(magnet_sources(case), applied_H=m.applied_H, chi=m.mu_r - 1.0, solve=m.solve,
                                   voxel=voxel if m.solve == "grouped" else None, min_particles=m.min_particles,
-                                  force=m.force, every=m.every, tolerance=m.tolerance)
+                                  force=m.force, every=m.every, tolerance=m.tolerance, formulation=m.formulation)
 
 
 def _simulation(case: FluidCase, x, w, v) -> fl.FluidSimulation:

@@ -41,6 +41,20 @@ pub enum ForceModel {
     Thesis,
 }
 
+/// How the (conservative) force density enters the fluid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Formulation {
+    /// Solve for the modified pressure P - phi: the force enters only through the
+    /// free-surface condition (P - phi)_s = gamma kappa + ... - traction - phi_s. Exactly
+    /// the same equations for f = grad phi, and a fluid at rest stays at rest discretely
+    /// (the interior and the walls see gravity alone).
+    Potential,
+    /// f = grad phi (WLSM linear fit) as a body force in the predictor. Where f is strong and
+    /// normal to a wall (the floor above a magnet) its one-sided fit does not match the wall
+    /// condition and drives a spurious circulation (measured: 2-5 cm/s that does not decay).
+    BodyForce,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FluidMagneticSolve {
     /// Grouping into voxels of edge `voxel` [m] (thesis Sec. 2.2.4).
@@ -62,8 +76,13 @@ pub struct FerrofluidMagnetics {
     pub every: u64,
     /// Magnetization per particle [A/m] (zero on walls), from the last update.
     pub m: Vec<Vec3>,
-    /// Force density per particle [N/m^3] at the last evaluation.
+    /// Force density per particle [N/m^3] at the last evaluation (grad phi; applied as a body
+    /// force only with `Formulation::BodyForce`).
     pub force: Vec<Vec3>,
+    /// The force potential phi [Pa] per particle (zero on walls) at the last evaluation.
+    pub phi: Vec<f64>,
+    pub formulation: Formulation,
+    phi_surface: Vec<f64>,
     pub solves: u64,
     pub last_iterations: usize,
     pub last_residual: f64,
@@ -105,6 +124,9 @@ impl FerrofluidMagnetics {
             every,
             m: vec![],
             force: vec![],
+            phi: vec![],
+            formulation: Formulation::Potential,
+            phi_surface: vec![],
             solves: 0,
             last_iterations: 0,
             last_residual: 0.0,
@@ -202,21 +224,36 @@ impl BodyForce for FerrofluidMagnetics {
             .with_min_len(256)
             .map(|i| if ctx.kind[i] == FLUID { st.linear_gradient_over(ctx.x, i, &phi, |j| ctx.kind[j] == FLUID) } else { [0.0; 3] })
             .collect();
-        for (o, f) in out.iter_mut().zip(&force) {
-            *o = *f;
+        match self.formulation {
+            Formulation::BodyForce => {
+                for (o, f) in out.iter_mut().zip(&force) {
+                    *o = *f;
+                }
+            }
+            Formulation::Potential => {
+                // no body force: phi at the free surface (half a spacing out, where the
+                // condition holds) goes into the surface pressure instead
+                let h2 = 0.5 * self.spacing;
+                self.phi_surface = (0..n).map(|i| if ctx.surface[i] { phi[i] + h2 * dot(force[i], ctx.normal[i]) } else { 0.0 }).collect();
+            }
         }
+        self.phi = phi;
         self.force = force;
         self.force_seconds += t.elapsed().as_secs_f64();
         Ok(())
     }
 
     fn surface_pressure(&self, i: usize, normal: Vec3) -> f64 {
-        match self.model {
+        let traction = match self.model {
             ForceModel::Kelvin => {
                 let mn = dot(self.m[i], normal);
                 -0.5 * MU0 * mn * mn
             }
             ForceModel::Thesis => 0.0,
+        };
+        match self.formulation {
+            Formulation::BodyForce => traction,
+            Formulation::Potential => traction - self.phi_surface[i],
         }
     }
 }

@@ -88,9 +88,14 @@ impl FluidSim {
     /// susceptibility `chi` in the sources of `system`. `solve`: "grouped" (voxels of edge
     /// `voxel` [m], dropped below `min_particles`) or "direct"; `model`: "kelvin" or
     /// "thesis"; a magnetic update every `every` steps; GMRES `tolerance`.
-    #[pyo3(signature = (system, chi, solve, voxel, min_particles, model, every, tolerance))]
+    #[pyo3(signature = (system, chi, solve, voxel, min_particles, model, every, tolerance, formulation="potential"))]
     #[allow(clippy::too_many_arguments)]
-    fn set_magnetics(&mut self, system: &crate::System, chi: f64, solve: &str, voxel: f64, min_particles: usize, model: &str, every: u64, tolerance: f64) -> PyResult<()> {
+    fn set_magnetics(&mut self, system: &crate::System, chi: f64, solve: &str, voxel: f64, min_particles: usize, model: &str, every: u64, tolerance: f64, formulation: &str) -> PyResult<()> {
+        let form = match formulation {
+            "potential" => ferrox_coupling::Formulation::Potential,
+            "body-force" => ferrox_coupling::Formulation::BodyForce,
+            other => return Err(PyValueError::new_err(format!("invalid magnetics.formulation = {other:?}: allowed 'potential' or 'body-force'"))),
+        };
         use ferrox_coupling::{FluidMagneticSolve, ForceModel};
         let solve = match solve {
             "grouped" => FluidMagneticSolve::Grouped { voxel, min_particles },
@@ -108,7 +113,8 @@ impl FluidSim {
         let mut opts = ferrox_magnetics::SolveOptions::default();
         opts.gmres.tolerance = tolerance;
         let spacing = self.sim.params.spacing;
-        let m = ferrox_coupling::FerrofluidMagnetics::new(system.sources.clone(), chi, spacing, solve, opts, model, every).map_err(to_py)?;
+        let mut m = ferrox_coupling::FerrofluidMagnetics::new(system.sources.clone(), chi, spacing, solve, opts, model, every).map_err(to_py)?;
+        m.formulation = form;
         self.magnetics = Some(m);
         Ok(())
     }
@@ -124,6 +130,18 @@ impl FluidSim {
     fn magnetic_force<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         out3(py, self.magnetics.as_ref().map(|m| m.force.clone()).unwrap_or_default())
     }
+    /// The force potential phi [Pa] per particle at the last step (empty before the first;
+    /// with the potential formulation the solved pressure is P - phi on fluid particles).
+    #[getter]
+    fn magnetic_potential<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.magnetics.as_ref().map(|m| m.phi.clone()).unwrap_or_default().into_pyarray(py)
+    }
+    /// True when the pressure solved for is the modified P - phi (the potential formulation).
+    #[getter]
+    fn modified_pressure(&self) -> bool {
+        self.magnetics.as_ref().is_some_and(|m| m.formulation == ferrox_coupling::Formulation::Potential)
+    }
+
     /// Magnetic solves, last GMRES iterations / residual / elements, seconds in solve and force.
     fn magnetic_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);

@@ -54,17 +54,24 @@ def dome(out: Path) -> dict:
                       ("thesis force, gap 10 mm", ["magnetics.force='thesis'"])):
         case = load_case(ferrofluid_dome_coarse().model_dump(exclude_none=True), sets)
         folder = out / ("dome_" + "".join(ch if ch.isalnum() else "_" for ch in tag)[:40])
-        s = run_fluid_case(case, folder, echo=lambda m: None, progress=False)
+        try:
+            s = run_fluid_case(case, folder, echo=lambda m: None, progress=False)
+        except fx.SolverError as e:
+            s = {"status": f"stopped: {e}"[:300], "timings_s": {"run": float("nan")}}
+        if not (folder / "series.csv").exists():
+            res[tag] = {"status": s["status"]}
+            continue
         tab = np.genfromtxt(folder / "series.csv", delimiter=",", names=True)
         t, c = tab["time_s"], tab["center_height_m"]
-        res[tag] = {"status": s["status"], "center_height_mm_at_0.05s": float(np.interp(0.05, t, c) * 1e3),
+        res[tag] = {"status": s["status"], "final_time_s": float(t[-1]),
+                    "center_height_mm_at_0.05s": float(np.interp(0.05, t, c) * 1e3) if t[-1] >= 0.05 else None,
                     "center_height_mm_at_0.1s": float(c[-1] * 1e3), "max_center_height_mm": float(c.max() * 1e3),
                     "wall_level_change_mm_at_0.1s": float(tab["wall_level_change_m"][-1] * 1e3),
                     "run_seconds": s["timings_s"]["run"]}
     return res
 
 
-def equilibrium(spacing=1e-3, radius=0.02, depth=0.005, gap=0.005, t_end=0.6, viscosity=0.09, out: Path | None = None) -> dict:
+def equilibrium(spacing=1e-3, radius=0.02, depth=0.005, gap=0.010, t_end=0.6, viscosity=0.09) -> dict:
     """The dome at rest: with the fluid settled, the free surface is an equipotential of
     rho g z - phi - mu0 M_n^2 / 2 + gamma kappa (phi = mu0 |M|^2 / (2 chi), the Kelvin
     potential; the normal traction and capillary pressure from the surface condition). The
