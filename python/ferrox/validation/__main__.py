@@ -177,7 +177,8 @@ def main():
              ("soft_iron", soft_iron), ("dem_restitution", dem.restitution_vs_resolution),
              ("dem_energy", dem.energy_drift), ("fluid_hydrostatic", fluid.hydrostatic),
              ("fluid_droplets", fluid.droplets), ("fluid_dam_break", fluid.dam_break),
-             ("ferrofluid_force", ferrofluid.force), ("ferrofluid_dome", lambda: ferrofluid.dome(out))]
+             ("ferrofluid_force", ferrofluid.force), ("ferrofluid_dome", lambda: ferrofluid.dome(out)),
+             ("ferrofluid_equilibrium", ferrofluid.equilibrium)]
     only = set(filter(None, a.only.split(",")))
     for name, fn in parts:
         if only and name not in only:

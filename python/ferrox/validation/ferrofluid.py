@@ -76,7 +76,9 @@ def equilibrium(spacing=1e-3, radius=0.02, depth=0.005, gap=0.010, t_end=0.6, vi
     rho g z - phi - mu0 M_n^2 / 2 + gamma kappa (phi = mu0 |M|^2 / (2 chi), the Kelvin
     potential; the normal traction and capillary pressure from the surface condition). The
     spread of that sum over the upward-facing free surface, against the spread of its magnetic
-    part (what lifts the surface), measures how well the coupled steady state balances."""
+    part (what lifts the surface), and the ratio of rho g dz to the change of the rest between
+    the axis and an outer band (1 at equilibrium), measure how well the coupled state
+    balances."""
     import time as _time
     chi, rho, gamma = 0.5, 1400.0, 0.03
     x = fx.cylinder_fluid((0, 0, 0), radius, depth, spacing)
@@ -95,13 +97,23 @@ def equilibrium(spacing=1e-3, radius=0.02, depth=0.005, gap=0.010, t_end=0.6, vi
     top = sim.surface & (xs[:, 2] > 0.5 * depth) & (r < radius - 4 * spacing)
     nz = np.zeros(len(xs))
     nz[top] = 1.0  # upward normal (the dome's slopes are a few degrees)
-    phi = fx.MU0 * (m ** 2).sum(1) / (2 * chi)
+    # phi where the solver applies it: half a spacing above the surface particles
+    # (sim.magnetic_force is grad phi)
+    phi = fx.MU0 * (m ** 2).sum(1) / (2 * chi) + 0.5 * spacing * sim.magnetic_force[:, 2]
     trac = fx.MU0 * m[:, 2] ** 2 / 2
     z_top = xs[:, 2] + 0.5 * spacing
     mag_part = phi + trac
     total = rho * 9.8 * z_top - mag_part + gamma * sim.curvature
     c = center_height_of(xs, depth, spacing)
-    return {"spacing_m": spacing, "fluid": len(x), "t_end_s": t_end, "wall_seconds": _time.perf_counter() - t0,
+    # the balance between the axis (r < 2 mm) and the outer band (the last 4 mm before the
+    # 4 spacings next to the wall): rho g dz against d(phi + traction - gamma kappa)
+    bands = {}
+    for name, sel in (("axis", top & (r < 0.002)), ("outer", top & (r >= radius - 8 * spacing) & (r < radius - 4 * spacing))):
+        bands[name] = (float((rho * 9.8 * z_top)[sel].mean()), float((mag_part - gamma * sim.curvature)[sel].mean()))
+    ratio = (bands["axis"][0] - bands["outer"][0]) / (bands["axis"][1] - bands["outer"][1])
+    v = np.linalg.norm(sim.velocities, axis=1)
+    return {"balance_ratio_axis_to_outer": ratio, "mean_speed_m_per_s": float(v.mean()),
+            "speed_p99_m_per_s": float(np.percentile(v, 99)), "spacing_m": spacing, "fluid": len(x), "t_end_s": t_end, "wall_seconds": _time.perf_counter() - t0,
             "max_speed_history": hist, "center_height_mm": c * 1e3,
             "magnetic_part_spread_Pa": float(np.ptp(mag_part[top])),
             "gravity_part_spread_Pa": float(np.ptp(rho * 9.8 * z_top[top])),
