@@ -1,6 +1,6 @@
 //! Unit quaternions for particle orientation, as `[w, x, y, z]` (scalar first).
 
-use crate::vec3::{cross, norm, scale, Vec3};
+use crate::vec3::{cross, dot, scale, Vec3};
 
 pub type Quat = [f64; 4];
 
@@ -32,20 +32,20 @@ pub fn normalize(q: Quat) -> Quat {
 /// `[cos t, sin t phi/|phi|]` with t = |phi| / 2 (thesis eq. 4.4 with phi = omega dt).
 #[inline]
 pub fn from_rotation_vector(phi: Vec3) -> Quat {
-    let a = norm(phi);
-    if a < 1e-300 {
-        return IDENTITY;
-    }
-    let t = 0.5 * a;
-    let (c, s) = if t < 1e-2 {
-        // per-step rotations are tiny: Taylor series, exact to rounding for t < 0.01
-        // (the first dropped terms are t^8 / 8! < 3e-21), without sin / cos
-        let t2 = t * t;
+    let a2 = dot(phi, phi);
+    // t = |phi| / 2; t < 0.01 <=> a2 < 4e-4
+    let (c, s) = if a2 < 4e-4 {
+        // per-step rotations are tiny: Taylor series in t^2 = a2 / 4, exact to rounding for
+        // t < 0.01 (the first dropped terms are t^8 / 8! < 3e-21), without a square root,
+        // sin / cos or division (phi = 0 gives the identity)
+        let t2 = 0.25 * a2;
         (
-            1.0 - t2 / 2.0 * (1.0 - t2 / 12.0 * (1.0 - t2 / 30.0)),
-            0.5 * (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0))),
+            1.0 - t2 * 0.5 * (1.0 - t2 * (1.0 / 12.0) * (1.0 - t2 * (1.0 / 30.0))),
+            0.5 * (1.0 - t2 * (1.0 / 6.0) * (1.0 - t2 * (1.0 / 20.0) * (1.0 - t2 * (1.0 / 42.0)))),
         )
     } else {
+        let a = a2.sqrt();
+        let t = 0.5 * a;
         (t.cos(), t.sin() / a)
     };
     [c, phi[0] * s, phi[1] * s, phi[2] * s]
