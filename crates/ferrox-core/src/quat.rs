@@ -7,7 +7,7 @@ pub type Quat = [f64; 4];
 pub const IDENTITY: Quat = [1.0, 0.0, 0.0, 0.0];
 
 /// Hamilton product `a b`.
-#[inline]
+#[inline(always)]
 pub fn mul(a: Quat, b: Quat) -> Quat {
     [
         a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
@@ -30,7 +30,7 @@ pub fn normalize(q: Quat) -> Quat {
 
 /// Rotation by the angle |phi| about phi / |phi| (a rotation vector, radians):
 /// `[cos t, sin t phi/|phi|]` with t = |phi| / 2 (thesis eq. 4.4 with phi = omega dt).
-#[inline]
+#[inline(always)]
 pub fn from_rotation_vector(phi: Vec3) -> Quat {
     let a2 = dot(phi, phi);
     // t = |phi| / 2; t < 0.01 <=> a2 < 4e-4
@@ -68,7 +68,7 @@ pub fn rotate(q: Quat, v: Vec3) -> Vec3 {
 
 /// Advances an orientation by a body rotation of angular velocity `omega` (space frame)
 /// over `dt`: q <- dq(omega dt) q, renormalized.
-#[inline]
+#[inline(always)]
 pub fn advance(q: Quat, omega: Vec3, dt: f64) -> Quat {
     let r = mul(from_rotation_vector(scale(omega, dt)), q);
     // a product of unit quaternions stays unit to rounding; renormalize only when the norm

@@ -1053,7 +1053,10 @@ impl PairPass<'_> {
                 .zip(shear[ea - e0..eb - e0].iter_mut().zip(act[ea - e0..eb - e0].iter_mut()));
             for (((&j, &c), &slot), (s, active)) in entries {
                 let j = j as usize;
-                let Near { x: xj, r: rj } = self.near[j];
+                debug_assert!(j < self.near.len());
+                // SAFETY: list entries are particle indices (< n), checked when the list is
+                // built and when a checkpoint is loaded
+                let Near { x: xj, r: rj } = unsafe { *self.near.get_unchecked(j) };
                 let dx = sub(xi, xj);
                 let sum_r = ri + rj;
                 let d2 = dot(dx, dx);
@@ -1067,10 +1070,13 @@ impl PairPass<'_> {
                     }
                     continue;
                 }
-                let mj = self.motion[j];
-                let model = &mrow[self.material[j] as usize];
+                // SAFETY: as above
+                let (mj, matj) = unsafe { (*self.motion.get_unchecked(j), *self.material.get_unchecked(j)) };
+                let model = &mrow[matj as usize];
+                // 1 / d as d / d^2: the root and the division run side by side
+                let inv_d2 = 1.0 / d2;
                 let d = d2.sqrt();
-                let nrm = if d > 0.0 { scale(dx, 1.0 / d) } else { [0.0, 0.0, 1.0] };
+                let nrm = if d > 0.0 { scale(dx, d * inv_d2) } else { [0.0, 0.0, 1.0] };
                 let rel = Relative {
                     v: sub(me.v, mj.v),
                     w: add(me.wr, mj.wr),
@@ -1165,14 +1171,24 @@ fn pair_force(model: &ContactModel, c: f64, n: Vec3, delta: f64, rel: &Relative,
     let vn = dot(rel.v, n);
     let us = sub(sub(rel.v, scale(n, vn)), cross(rel.w, n));
     let us_p = sub(sub(rel.v_pred, scale(n, vn_p)), cross(rel.w_pred, n));
-    // keep the spring in the current tangent plane, with its length
+    // keep the spring in the current tangent plane, with its length: the part along n is
+    // removed and the rest t (|t|^2 = |s|^2 - sn^2) stretched by 1 / sqrt(1 - y),
+    // y = sn^2 / |s|^2. The normal turns little per step, so y is tiny and three terms of the
+    // series are exact to rounding (the first dropped, 5 y^3 / 16, is < 4e-16 for y < 1e-5);
+    // 1 / |s|^2 does not depend on n, so no division or root waits on the normal
+    let len2 = dot(*s, *s);
+    let inv_len2 = 1.0 / len2;
     let sn = dot(*s, n);
     if sn != 0.0 {
-        let len2 = dot(*s, *s);
         let mut t = sub(*s, scale(n, sn));
-        let l2 = dot(t, t);
-        if l2 > 0.0 {
-            t = scale(t, (len2 / l2).sqrt());
+        let y = sn * sn * inv_len2;
+        if y < 1e-5 {
+            t = scale(t, 1.0 + y * (0.5 + 0.375 * y));
+        } else {
+            let l2 = dot(t, t);
+            if l2 > 0.0 {
+                t = scale(t, (len2 / l2).sqrt());
+            }
         }
         *s = t;
     }
@@ -1183,7 +1199,8 @@ fn pair_force(model: &ContactModel, c: f64, n: Vec3, delta: f64, rel: &Relative,
     let ft2 = dot(ft, ft);
     if ft2 > limit * limit {
         if ft2 > 0.0 {
-            ft = scale(ft, limit / ft2.sqrt());
+            // limit / |ft| as limit |ft| / |ft|^2: the root and the division side by side
+            ft = scale(ft, limit * ft2.sqrt() * (1.0 / ft2));
         }
         // the spring holds what the slipping contact transmits
         *s = scale(add(ft, scale(us_p, ct)), -1.0 / model.k_tangential);
