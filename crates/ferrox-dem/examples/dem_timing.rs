@@ -1,7 +1,30 @@
 //! Time per step of a contact-heavy settling bed (the benchmark's problem): a close-packed
 //! FCC bed of 0.5 mm steel balls, ~20 layers, settling under its own weight.
-//!     cargo run --release --example dem_timing -p ferrox-dem -- N STEPS
+//!     cargo run --release --example dem_timing -p ferrox-dem -- N STEPS [WARMUP]
+//! WARMUP steps (default 0) run before the timed ones, so that the bed has settled into its
+//! contacts. Instructions per particle-step, a figure the machine's noise does not move: run
+//! the built example under callgrind with instrumentation off until the warm-up is over (the
+//! example switches it on then; outside valgrind the request is a no-op):
+//!     valgrind --tool=callgrind --instr-atstart=no target/release/examples/dem_timing 4000 100 1500
+//! and divide "Collected" by N * STEPS.
 use ferrox_dem::{ContactModel, Particles, Simulation, Wall};
+
+/// Valgrind's client request CALLGRIND_START_INSTRUMENTATION (valgrind.h's magic sequence:
+/// the four rotations sum to 128 bits, so outside valgrind the code changes nothing).
+#[cfg(target_arch = "x86_64")]
+fn callgrind_start_instrumentation() {
+    let args: [u64; 6] = [((b'C' as u64) << 24 | (b'T' as u64) << 16) + 4, 0, 0, 0, 0, 0];
+    // SAFETY: reads `args` only; the rotations leave rdi as it was, xchg rbx, rbx is a no-op
+    unsafe {
+        std::arch::asm!(
+            "rol rdi, 3", "rol rdi, 13", "rol rdi, 61", "rol rdi, 51", "xchg rbx, rbx",
+            inout("rdx") 0u64 => _, in("rax") args.as_ptr(), options(nostack)
+        );
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn callgrind_start_instrumentation() {}
 
 fn main() {
     let args: Vec<usize> = std::env::args().skip(1).map(|a| a.parse().unwrap()).collect();
@@ -30,6 +53,11 @@ fn main() {
     let p = Particles::new(x, vec![r; n], vec![7780.0; n]).unwrap();
     let walls = Wall::box_inside([0.0; 3], [side, side, 4.0 * h], model).unwrap();
     let mut s = Simulation::new(p, vec![model], 1, walls, [0.0, 0.0, -9.81], 4e-6, 0.0).unwrap();
+    let warmup = *args.get(2).unwrap_or(&0) as u64;
+    if warmup > 0 {
+        s.run(warmup, 100, None).unwrap();
+    }
+    callgrind_start_instrumentation();
     let t = std::time::Instant::now();
     s.run(steps, 100, None).unwrap();
     let el = t.elapsed().as_secs_f64();
