@@ -512,7 +512,7 @@ impl Simulation {
         let (in_start, in_slot) = (&self.in_start, &self.in_slot);
         let p = &mut self.particles;
         let (radius, inv_m, inv_i, ft, fr) = (&p.radius, &self.inv_mass, &self.inv_inertia, &p.fixed_translation, &p.fixed_rotation);
-        let inp = GatherIn { in_start, in_slot, radius, inv_m, inv_i, ft, fr, kick: kick_now };
+        let inp = GatherIn { in_start, in_slot, kd: KickData { radius, inv_m, inv_i, ft, fr }, kick: kick_now };
         const CHUNK: usize = 1024;
         let ok = self
             .force
@@ -553,7 +553,7 @@ impl Simulation {
         let p = &mut self.particles;
         let (force, torque, xb) = (&self.force, &self.torque, &self.x_build);
         let (inv_m, inv_i, radius, ft, fr) = (&self.inv_mass, &self.inv_inertia, &p.radius, &p.fixed_translation, &p.fixed_rotation);
-        let inp = DriftIn { force, torque, x_build: xb, inv_m, inv_i, radius, ft, fr, h, dt };
+        let inp = DriftIn { force, torque, x_build: xb, kd: KickData { radius, inv_m, inv_i, ft, fr }, h, dt };
         const CHUNK: usize = 1024;
         p.x.par_chunks_mut(CHUNK)
             .zip(p.v.par_chunks_mut(CHUNK))
@@ -861,15 +861,21 @@ macro_rules! with_best_simd {
     };
 }
 
-/// What the gather of the cross-block pairs' shares reads.
-struct GatherIn<'a> {
-    in_start: &'a [usize],
-    in_slot: &'a [[AtomicU64; 6]],
+/// What the kicks read of each particle besides its force and torque.
+#[derive(Clone, Copy)]
+struct KickData<'a> {
     radius: &'a [f64],
     inv_m: &'a [f64],
     inv_i: &'a [f64],
     ft: &'a [bool],
     fr: &'a [bool],
+}
+
+/// What the gather of the cross-block pairs' shares reads.
+struct GatherIn<'a> {
+    in_start: &'a [usize],
+    in_slot: &'a [[AtomicU64; 6]],
+    kd: KickData<'a>,
     /// The closing half kick to apply after the gather, if any.
     kick: Option<f64>,
 }
@@ -900,13 +906,14 @@ fn gather_chunk(inp: &GatherIn, c: GatherChunk) -> bool {
                 ts = add(ts, [sl[3], sl[4], sl[5]]);
             }
             *f = fs;
-            *t = add(*t, scale(ts, inp.radius[i]));
+            *t = add(*t, scale(ts, inp.kd.radius[i]));
             // a sum is finite only if every term is (particles without incoming slots were
             // checked by the pair pass)
             check += f[0] + f[1] + f[2] + t[0] + t[1] + t[2];
         }
         if let Some(h) = inp.kick {
-            kick_one(v, w, *f, *t, h, inp.inv_m[i], inp.inv_i[i], inp.ft[i], inp.fr[i]);
+            let kd = &inp.kd;
+            kick_one(v, w, *f, *t, h, kd.inv_m[i], kd.inv_i[i], kd.ft[i], kd.fr[i]);
         }
     }
     check.is_finite()
@@ -919,11 +926,7 @@ struct DriftIn<'a> {
     force: &'a [Vec3],
     torque: &'a [Vec3],
     x_build: &'a [Vec3],
-    inv_m: &'a [f64],
-    inv_i: &'a [f64],
-    radius: &'a [f64],
-    ft: &'a [bool],
-    fr: &'a [bool],
+    kd: KickData<'a>,
     h: f64,
     dt: f64,
 }
@@ -944,7 +947,8 @@ struct DriftChunk<'b> {
 /// the last neighbour-list build.
 #[inline(always)]
 fn drift_chunk(inp: &DriftIn, c: DriftChunk) -> f64 {
-    let DriftIn { force, torque, x_build, inv_m, inv_i, radius, ft, fr, h, dt } = *inp;
+    let DriftIn { force, torque, x_build, kd, h, dt } = *inp;
+    let KickData { radius, inv_m, inv_i, ft, fr } = kd;
     let mut moved2 = 0.0f64;
     let items = c.x.iter_mut().zip(c.v.iter_mut()).zip(c.w.iter_mut()).zip(c.q.iter_mut()).zip(c.ne.iter_mut()).zip(c.mo.iter_mut());
     for (k, (((((x, v), w), q), ne), mo)) in items.enumerate() {
