@@ -88,8 +88,10 @@ pub struct Simulation {
     /// Optional box the particles must stay in; leaving it stops the run.
     pub bounds: Option<(Vec3, Vec3)>,
     /// Constant external loads per particle [N], [N m].
-    pub ext_force: Vec<Vec3>,
-    pub ext_torque: Vec<Vec3>,
+    ext_force: Vec<Vec3>,
+    ext_torque: Vec<Vec3>,
+    /// Whether any external load is nonzero (else the pair pass does not read them).
+    has_ext: bool,
     /// Total force and torque on each particle at the last evaluation.
     pub force: Vec<Vec3>,
     pub torque: Vec<Vec3>,
@@ -214,6 +216,7 @@ impl Simulation {
             bounds: None,
             ext_force: vec![[0.0; 3]; n],
             ext_torque: vec![[0.0; 3]; n],
+            has_ext: false,
             force: vec![[0.0; 3]; n],
             torque: vec![[0.0; 3]; n],
             wall_force: vec![[0.0; 3]; nw],
@@ -481,8 +484,7 @@ impl Simulation {
             n_materials: nm,
             mass: &p.mass,
             material: &p.material,
-            ext_f: &self.ext_force,
-            ext_t: &self.ext_torque,
+            ext: if self.has_ext { Some((&self.ext_force, &self.ext_torque)) } else { None },
             gravity: g,
             dt,
         };
@@ -831,6 +833,30 @@ impl Simulation {
         self.forces_valid = false;
     }
 
+    /// Sets constant external loads per particle, force [N] and torque [N m], added at every
+    /// force evaluation.
+    pub fn set_external_loads(&mut self, force: Vec<Vec3>, torque: Vec<Vec3>) -> Result<()> {
+        let n = self.particles.len();
+        for (what, v) in [("external force", &force), ("external torque", &torque)] {
+            if v.len() != n {
+                return Err(FerroxError::invalid(what, format!("{} rows", v.len()), format!("one per particle ({n})")));
+            }
+            if let Some(i) = v.iter().position(|r| !r.iter().all(|c| c.is_finite())) {
+                return Err(FerroxError::invalid(format!("{what}[{i}]"), format!("{:?}", v[i]), "finite numbers"));
+            }
+        }
+        self.has_ext = force.iter().chain(&torque).any(|r| *r != [0.0; 3]);
+        self.ext_force = force;
+        self.ext_torque = torque;
+        self.forces_valid = false;
+        Ok(())
+    }
+
+    /// The constant external loads per particle: force [N] and torque [N m].
+    pub fn external_loads(&self) -> (&[Vec3], &[Vec3]) {
+        (&self.ext_force, &self.ext_torque)
+    }
+
     /// Marks the forces stale (after the state or the loads were changed from outside).
     pub fn invalidate_forces(&mut self) {
         self.forces_valid = false;
@@ -1003,8 +1029,8 @@ struct PairPass<'a> {
     n_materials: usize,
     mass: &'a [f64],
     material: &'a [u16],
-    ext_f: &'a [Vec3],
-    ext_t: &'a [Vec3],
+    /// Constant external forces and torques, when any is nonzero.
+    ext: Option<(&'a [Vec3], &'a [Vec3])>,
     gravity: Vec3,
     dt: f64,
 }
@@ -1035,9 +1061,17 @@ impl PairPass<'_> {
         let dt = self.dt;
         let mut wall_sum = vec![[0.0; 3]; nw];
         let rng = i0..i1;
-        for (((f, t), (m, ef)), et) in fo.iter_mut().zip(to.iter_mut()).zip(self.mass[rng.clone()].iter().zip(&self.ext_f[rng.clone()])).zip(&self.ext_t[rng.clone()]) {
-            *f = add(scale(self.gravity, *m), *ef);
-            *t = *et;
+        for (f, m) in fo.iter_mut().zip(&self.mass[rng.clone()]) {
+            *f = scale(self.gravity, *m);
+        }
+        match self.ext {
+            Some((ef, et)) => {
+                for ((f, t), (ef, et)) in fo.iter_mut().zip(to.iter_mut()).zip(ef[rng.clone()].iter().zip(&et[rng.clone()])) {
+                    *f = add(*f, *ef);
+                    *t = *et;
+                }
+            }
+            None => to.iter_mut().for_each(|t| *t = [0.0; 3]),
         }
         let mut check = 0.0;
         for (li, i) in rng.enumerate() {

@@ -399,9 +399,7 @@ impl DemSim {
         let t = rows3("external torque", &torque)?;
         check_len("external force", f.len(), self.sim.particles.len())?;
         check_len("external torque", t.len(), self.sim.particles.len())?;
-        self.sim.ext_force = f;
-        self.sim.ext_torque = t;
-        self.sim.invalidate_forces();
+        self.sim.set_external_loads(f, t).map_err(to_py)?;
         Ok(())
     }
     fn set_fixed(&mut self, translation: PyReadonlyArray1<bool>, rotation: PyReadonlyArray1<bool>) -> PyResult<()> {
