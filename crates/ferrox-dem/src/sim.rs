@@ -40,6 +40,10 @@ fn block_size(n: usize) -> usize {
     n.div_ceil(16).max(512)
 }
 
+/// Particles per task of the per-particle passes (kick-drift, gather): enough to amortize a
+/// task, few enough to share among threads.
+const CHUNK: usize = 1024;
+
 /// The fewest time steps a head-on contact should span before a warning is given.
 pub const MIN_STEPS_PER_CONTACT: f64 = 10.0;
 
@@ -515,7 +519,6 @@ impl Simulation {
         let p = &mut self.particles;
         let (radius, inv_m, inv_i, ft, fr) = (&p.radius, &self.inv_mass, &self.inv_inertia, &p.fixed_translation, &p.fixed_rotation);
         let inp = GatherIn { in_start, in_slot, kd: KickData { radius, inv_m, inv_i, ft, fr }, kick: kick_now };
-        const CHUNK: usize = 1024;
         let ok = self
             .force
             .par_chunks_mut(CHUNK)
@@ -556,7 +559,6 @@ impl Simulation {
         let (force, torque, xb) = (&self.force, &self.torque, &self.x_build);
         let (inv_m, inv_i, radius, ft, fr) = (&self.inv_mass, &self.inv_inertia, &p.radius, &p.fixed_translation, &p.fixed_rotation);
         let inp = DriftIn { force, torque, x_build: xb, kd: KickData { radius, inv_m, inv_i, ft, fr }, h, dt };
-        const CHUNK: usize = 1024;
         p.x.par_chunks_mut(CHUNK)
             .zip(p.v.par_chunks_mut(CHUNK))
             .zip(p.omega.par_chunks_mut(CHUNK))
