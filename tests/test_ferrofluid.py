@@ -129,3 +129,42 @@ def test_bad_dome_case_is_refused_before_work(tmp_path, capsys, override, field)
     assert main(["run", "ferrofluid_dome_coarse", "--out", str(out), "--set", override]) == 2
     assert field in capsys.readouterr().err
     assert not out.exists()
+
+
+HELD = [a for a in SMALL_DOME if a != "--set" and not a.startswith("run.")] + [
+    "run.dt=2e-5", "run.output_every=0.0005", "magnetics.every=1000"]
+
+
+def _run(tmp_path, name, extra, stop_after=None):
+    case = load_case(ROOT / "cases" / "ferrofluid_dome_coarse.toml", HELD + extra)
+    return run_fluid_case(case, tmp_path / name, echo=lambda m: None, stop_after=stop_after)
+
+
+def test_displacement_criterion_holds_the_magnetization_and_resumes_bit_for_bit(tmp_path):
+    # a vanishing displacement bound solves at every step: the same run as every = 1
+    short = ["run.t_end=0.0002", "run.checkpoint_every=1000"]
+    a = _run(tmp_path, "every1", short + ["magnetics.every=1"])
+    b = _run(tmp_path, "tiny", short + ["magnetics.resolve_displacement=1e-12"])
+    assert a["magnetics"]["solves"] == b["magnetics"]["solves"] == a["steps"] == 10
+    assert (tmp_path / "every1" / "series.csv").read_text() == (tmp_path / "tiny" / "series.csv").read_text()
+    # 0.03 spacings at dt = 2e-5 s: the fluid needs several steps to move that far, so the
+    # magnetization is held between solves, and each solve after a hold measures the change
+    held = ["run.t_end=0.002", "run.checkpoint_every=30", "magnetics.resolve_displacement=0.03"]
+    full = _run(tmp_path, "held", held)
+    st = full["magnetics"]
+    assert full["steps"] == 100
+    assert 1 < st["solves"] < full["steps"] // 3
+    assert st["held_updates"] >= 1
+    assert 0 < st["hold_change_mean"] <= st["hold_change_max"] < 0.05
+    # interrupted inside a hold (checkpoint at step 30), resumed: the same outputs, so the
+    # checkpoint carries the held magnetization and the positions of the last solve
+    r = _run(tmp_path, "part", held, stop_after=40)
+    assert r["status"] == "interrupted"
+    assert main(["resume", str(tmp_path / "part")]) == 0
+    assert (tmp_path / "held" / "series.csv").read_text() == (tmp_path / "part" / "series.csv").read_text()
+
+
+def test_bad_resolve_displacement_is_refused():
+    mag = fx.CuboidMagnet(center=(0, 0, -0.01), size=(0.01,) * 3, polarization=(0, 0, 0.3))
+    with pytest.raises(ValueError, match="resolve_displacement"):
+        fx.FerrofluidMagnetics([mag], chi=0.5, solve="direct", resolve_displacement=-0.1)

@@ -187,14 +187,18 @@ class FerrofluidMagnetics:
     bodies only). ``force``: ``"kelvin"`` (the Kelvin density mu0 (M . grad) H plus the normal
     traction mu0 M_n^2 / 2 on the free surface; the default) or ``"thesis"`` (grad(M . H_i)
     as the thesis writes it, no surface term; 2.3x the Kelvin density at chi = 0.5). The
-    magnetic solve runs every ``every`` fluid steps (magnetizations held between).
+    magnetic solve runs every ``every`` fluid steps (magnetizations held between, moving with
+    their particles), or, with ``resolve_displacement`` > 0, once any fluid particle has moved
+    that many spacings since the last solve (``every`` is then the longest hold); each solve
+    after a hold records the relative change it found in the held magnetizations
+    (``FluidSimulation.magnetic_stats()``: ``hold_change_mean`` / ``hold_change_max``).
     ``formulation``: ``"potential"`` (default: the force, a gradient grad(phi), enters through
     the free-surface pressure of the modified pressure P - phi; a fluid at rest stays at rest)
     or ``"body-force"`` (grad(phi) in the predictor)."""
 
     def __init__(self, sources=(), applied_H=None, applied_B=None, *, chi: float, solve: str = "grouped",
                  voxel: float | None = None, min_particles: int = 1, force: str = "kelvin", every: int = 1,
-                 tolerance: float = 1e-8, formulation: str = "potential"):
+                 tolerance: float = 1e-8, formulation: str = "potential", resolve_displacement: float = 0.0):
         from .magnetics import external_sources
         self.sources, self.applied_H = external_sources(sources, applied_H, applied_B)
         if not self.sources and not np.any(self.applied_H != 0):
@@ -217,6 +221,7 @@ class FerrofluidMagnetics:
         if int(every) < 1:
             raise ValueError(f"invalid magnetics.every = {every}: >= 1 (fluid steps per magnetic update)")
         self.every = int(every)
+        self.resolve_displacement = _scalar("magnetics.resolve_displacement", resolve_displacement, lo=0.0)
         self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         if formulation not in ("potential", "body-force"):
             raise ValueError(f"invalid magnetics.formulation = {formulation!r}: allowed 'potential' or 'body-force'")
@@ -230,7 +235,7 @@ class FerrofluidMagnetics:
         if self.solve == "grouped" and self.voxel < spacing:
             raise ValueError(f"invalid magnetics.voxel = {self.voxel}: at least the particle spacing {spacing} m")
         sim.set_magnetics(self._core_system(), self.chi, self.solve, self.voxel, self.min_particles, self.force,
-                          self.every, self.tolerance, self.formulation)
+                          self.every, self.tolerance, self.formulation, self.resolve_displacement)
 
 
 def ferrofluid_force_check(magnetics: FerrofluidMagnetics, positions, area, spacing: float,

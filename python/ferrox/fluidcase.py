@@ -74,7 +74,9 @@ class FerrofluidSpec(_Strict):
     voxel: float | None = Field(None, gt=0, description="voxel edge of the grouped solve [m] (default 2 x spacing)")
     min_particles: int = Field(1, ge=1, description="voxels with fewer particles are dropped")
     force: Literal["kelvin", "thesis"] = Field("kelvin", description="Kelvin density + surface traction, or the thesis's grad(M.H)")
-    every: int = Field(1, ge=1, description="fluid steps per magnetic solve")
+    every: int = Field(1, ge=1, description="fluid steps per magnetic solve (the longest hold with resolve_displacement)")
+    resolve_displacement: float = Field(0.0, ge=0, description="solve again once a fluid particle has moved this many "
+                                        "spacings since the last solve (0: every `every` steps)")
     tolerance: float = Field(1e-8, gt=0, lt=1, description="GMRES relative residual")
     formulation: Literal["potential", "body-force"] = Field(
         "potential", description="the force through the free-surface pressure of P - phi, or grad(phi) as a body force")
@@ -189,7 +191,8 @@ def _ferrofluid(case: FluidCase) -> fl.FerrofluidMagnetics | None:
         raise ValueError(f"invalid magnetics.voxel = {voxel}: at least fluid.spacing = {case.fluid.spacing} m")
     return fl.FerrofluidMagnetics(magnet_sources(case), applied_H=m.applied_H, chi=m.mu_r - 1.0, solve=m.solve,
                                   voxel=voxel if m.solve == "grouped" else None, min_particles=m.min_particles,
-                                  force=m.force, every=m.every, tolerance=m.tolerance, formulation=m.formulation)
+                                  force=m.force, every=m.every, tolerance=m.tolerance, formulation=m.formulation,
+                                  resolve_displacement=m.resolve_displacement)
 
 
 def _simulation(case: FluidCase, x, w, v) -> fl.FluidSimulation:
@@ -398,6 +401,8 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
     summary = {"title": case.title, "scenario": case.scenario, "status": status, "steps": sim.step,
                "final_time_s": sim.time, "timings_s": sim.timings(), "last_step": sim.last_report(),
                "files": [str(f.name) for f in files]}
+    if sim.magnetics is not None:
+        summary["magnetics"] = sim.magnetic_stats()
     if case.scenario == "dam_break":
         from .validation.fluid import MARTIN_MOYCE_T, MARTIN_MOYCE_Z
         T = np.array([row["T"] for row in rows])

@@ -22,8 +22,12 @@
 //! (the same fit as the pressure correction), so a field that only presses the fluid
 //! together is balanced by the pressure it produces.
 //!
-//! The magnetic solve is static; between updates (`every` > 1) the particle magnetizations
-//! are held and the force re-evaluated at the new positions.
+//! The magnetic solve is static; between updates the particle magnetizations are held (they
+//! move with their particles) and the force is re-evaluated at the new positions. An update
+//! comes every `every` steps, or, with `resolve_displacement` > 0, once any fluid particle
+//! has moved more than that many spacings since the last one (`every` is then the longest
+//! hold). Each update after a hold measures what the hold cost: the relative change
+//! |M_new - M_held| / |M_new| (2-norms over the fluid particles), kept as its mean and maximum.
 
 use ferrox_core::vec3::{dot, Vec3};
 use ferrox_core::{FerroxError, Result};
@@ -72,8 +76,12 @@ pub struct FerrofluidMagnetics {
     pub solve: FluidMagneticSolve,
     pub options: SolveOptions,
     pub model: ForceModel,
-    /// Magnetic update every `every` fluid steps (1: every step).
+    /// Magnetic update every `every` fluid steps (1: every step); the longest hold when
+    /// `resolve_displacement` > 0.
     pub every: u64,
+    /// Update once a fluid particle has moved more than this many spacings since the last
+    /// update (0: by `every` alone).
+    pub resolve_displacement: f64,
     /// Magnetization per particle [A/m] (zero on walls), from the last update.
     pub m: Vec<Vec3>,
     /// Force density per particle [N/m^3] at the last evaluation (grad phi; applied as a body
@@ -89,7 +97,25 @@ pub struct FerrofluidMagnetics {
     pub last_voxels: usize,
     pub solve_seconds: f64,
     pub force_seconds: f64,
+    /// Updates that followed a hold of at least one step, and the relative change of the
+    /// magnetization they found (|M_new - M_held| / |M_new|): sum and maximum.
+    pub held_updates: u64,
+    pub hold_change_sum: f64,
+    pub hold_change_max: f64,
     last_solve_step: Option<u64>,
+    /// Particle positions at the last update (all particles, walls included).
+    x_solved: Vec<Vec3>,
+}
+
+/// What a checkpoint keeps of the magnetic side to continue bit for bit.
+#[derive(Debug, Clone, Default)]
+pub struct FerrofluidMagneticsState {
+    pub m: Vec<Vec3>,
+    pub last_solve_step: Option<u64>,
+    pub x_solved: Vec<Vec3>,
+    pub held_updates: u64,
+    pub hold_change_sum: f64,
+    pub hold_change_max: f64,
 }
 
 impl FerrofluidMagnetics {
@@ -122,6 +148,7 @@ impl FerrofluidMagnetics {
             options,
             model,
             every,
+            resolve_displacement: 0.0,
             m: vec![],
             force: vec![],
             phi: vec![],
@@ -133,7 +160,11 @@ impl FerrofluidMagnetics {
             last_voxels: 0,
             solve_seconds: 0.0,
             force_seconds: 0.0,
+            held_updates: 0,
+            hold_change_sum: 0.0,
+            hold_change_max: 0.0,
             last_solve_step: None,
+            x_solved: vec![],
         })
     }
 
@@ -174,14 +205,52 @@ impl FerrofluidMagnetics {
         Ok(m)
     }
 
-    /// The state a checkpoint needs to continue bit for bit: the held magnetizations and the
-    /// step of the last update.
-    pub fn state(&self) -> (Vec<Vec3>, Option<u64>) {
-        (self.m.clone(), self.last_solve_step)
+    /// Sets the displacement criterion (see the module notes); validated.
+    pub fn set_resolve_displacement(&mut self, spacings: f64) -> Result<()> {
+        if !(spacings.is_finite() && spacings >= 0.0) {
+            return Err(FerroxError::invalid("resolve_displacement", spacings, "a finite number >= 0 [spacings] (0: update by `every` alone)"));
+        }
+        self.resolve_displacement = spacings;
+        Ok(())
     }
-    pub fn set_state(&mut self, m: Vec<Vec3>, last_solve_step: Option<u64>) {
-        self.m = m;
-        self.last_solve_step = last_solve_step;
+
+    /// The state a checkpoint needs to continue bit for bit: the held magnetizations, the
+    /// step and positions of the last update, the hold statistics.
+    pub fn state(&self) -> FerrofluidMagneticsState {
+        FerrofluidMagneticsState {
+            m: self.m.clone(),
+            last_solve_step: self.last_solve_step,
+            x_solved: self.x_solved.clone(),
+            held_updates: self.held_updates,
+            hold_change_sum: self.hold_change_sum,
+            hold_change_max: self.hold_change_max,
+        }
+    }
+    pub fn set_state(&mut self, s: FerrofluidMagneticsState) {
+        self.m = s.m;
+        self.last_solve_step = s.last_solve_step;
+        self.x_solved = s.x_solved;
+        self.held_updates = s.held_updates;
+        self.hold_change_sum = s.hold_change_sum;
+        self.hold_change_max = s.hold_change_max;
+    }
+
+    /// Whether a fluid particle has moved more than `resolve_displacement` spacings since
+    /// the last update (true when the positions of the last update are unknown).
+    fn moved_too_far(&self, ctx: &ForceContext<'_>) -> bool {
+        if self.x_solved.len() != ctx.x.len() {
+            return true;
+        }
+        let lim = self.resolve_displacement * self.spacing;
+        let lim2 = lim * lim;
+        (0..ctx.x.len()).into_par_iter().with_min_len(4096).any(|i| {
+            if ctx.kind[i] != FLUID {
+                return false;
+            }
+            let (a, b) = (ctx.x[i], self.x_solved[i]);
+            let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+            dot(d, d) > lim2
+        })
     }
 
     /// The scalar whose gradient is the force density [Pa]: mu0 |M|^2 / (2 chi) (Kelvin) or
@@ -201,7 +270,12 @@ impl BodyForce for FerrofluidMagnetics {
         let due = match self.last_solve_step {
             None => true,
             // (a step before the last solve: the fluid was put back to an earlier state)
-            Some(s) => ctx.step < s || ctx.step >= s + self.every || self.m.len() != n,
+            Some(s) => {
+                ctx.step < s
+                    || ctx.step >= s + self.every
+                    || self.m.len() != n
+                    || (self.resolve_displacement > 0.0 && self.moved_too_far(ctx))
+            }
         };
         if due {
             let fl: Vec<usize> = (0..n).filter(|&i| ctx.kind[i] == FLUID).collect();
@@ -211,8 +285,26 @@ impl BodyForce for FerrofluidMagnetics {
             for (k, &i) in fl.iter().enumerate() {
                 m[i] = mf[k];
             }
+            // what the hold cost: the change the update finds in the held magnetizations
+            if let (Some(s), true) = (self.last_solve_step, self.m.len() == n) {
+                if ctx.step > s + 1 {
+                    let (mut dn, mut nn) = (0.0, 0.0);
+                    for &i in &fl {
+                        let d = [m[i][0] - self.m[i][0], m[i][1] - self.m[i][1], m[i][2] - self.m[i][2]];
+                        dn += dot(d, d);
+                        nn += dot(m[i], m[i]);
+                    }
+                    if nn > 0.0 {
+                        let c = (dn / nn).sqrt();
+                        self.held_updates += 1;
+                        self.hold_change_sum += c;
+                        self.hold_change_max = self.hold_change_max.max(c);
+                    }
+                }
+            }
             self.m = m;
             self.last_solve_step = Some(ctx.step);
+            self.x_solved = ctx.x.to_vec();
         }
         let t = Instant::now();
         let phi: Vec<f64> = (0..n).map(|i| if ctx.kind[i] == FLUID { self.potential(self.m[i]) } else { 0.0 }).collect();

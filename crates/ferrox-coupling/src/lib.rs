@@ -5,5 +5,5 @@
 pub mod ferrofluid;
 pub mod powder;
 
-pub use ferrofluid::{force_check, force_on_magnets, FerrofluidMagnetics, FluidMagneticSolve, ForceCheck, ForceModel, Formulation};
+pub use ferrofluid::{force_check, force_on_magnets, FerrofluidMagnetics, FerrofluidMagneticsState, FluidMagneticSolve, ForceCheck, ForceModel, Formulation};
 pub use powder::{GradientMethod, ParticleMagnet, PowderMagnetics, PowderState};

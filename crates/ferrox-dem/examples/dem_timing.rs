@@ -62,8 +62,10 @@ fn main() {
     s.run(steps, 100, None).unwrap();
     let el = t.elapsed().as_secs_f64();
     let (pairs, walls) = s.contact_counts();
+    // a checksum of the final state's bits: equal runs of two builds did the same arithmetic
+    let sum = s.particles.x.iter().chain(&s.particles.v).chain(&s.particles.omega).flatten().fold(0u64, |h, v| h.rotate_left(5) ^ v.to_bits());
     println!(
-        "{n} particles, {steps} steps: {el:.3} s, {:.2} M particle-steps/s, {:.0} ns/particle-step, {} rebuilds, {pairs} contacts ({:.1}/particle), {walls} wall contacts",
+        "{n} particles, {steps} steps: {el:.3} s, {:.2} M particle-steps/s, {:.0} ns/particle-step, {} rebuilds, {pairs} contacts ({:.1}/particle), {walls} wall contacts, state {sum:016x}",
         n as f64 * steps as f64 / el / 1e6,
         el / (n as f64 * steps as f64) * 1e9,
         s.rebuilds,

@@ -93,10 +93,11 @@ impl FluidSim {
     /// Makes the fluid a ferrofluid: every fluid particle a cube element (side = spacing) of
     /// susceptibility `chi` in the sources of `system`. `solve`: "grouped" (voxels of edge
     /// `voxel` [m], dropped below `min_particles`) or "direct"; `model`: "kelvin" or
-    /// "thesis"; a magnetic update every `every` steps; GMRES `tolerance`.
-    #[pyo3(signature = (system, chi, solve, voxel, min_particles, model, every, tolerance, formulation="potential"))]
+    /// "thesis"; a magnetic update every `every` steps, or once a fluid particle has moved
+    /// `resolve_displacement` spacings (> 0; `every` the longest hold then); GMRES `tolerance`.
+    #[pyo3(signature = (system, chi, solve, voxel, min_particles, model, every, tolerance, formulation="potential", resolve_displacement=0.0))]
     #[allow(clippy::too_many_arguments)]
-    fn set_magnetics(&mut self, system: &crate::System, chi: f64, solve: &str, voxel: f64, min_particles: usize, model: &str, every: u64, tolerance: f64, formulation: &str) -> PyResult<()> {
+    fn set_magnetics(&mut self, system: &crate::System, chi: f64, solve: &str, voxel: f64, min_particles: usize, model: &str, every: u64, tolerance: f64, formulation: &str, resolve_displacement: f64) -> PyResult<()> {
         let form = match formulation {
             "potential" => ferrox_coupling::Formulation::Potential,
             "body-force" => ferrox_coupling::Formulation::BodyForce,
@@ -121,6 +122,7 @@ impl FluidSim {
         let spacing = self.sim.params.spacing;
         let mut m = ferrox_coupling::FerrofluidMagnetics::new(system.sources.clone(), chi, spacing, solve, opts, model, every).map_err(to_py)?;
         m.formulation = form;
+        m.set_resolve_displacement(resolve_displacement).map_err(to_py)?;
         self.magnetics = Some(m);
         Ok(())
     }
@@ -158,6 +160,9 @@ impl FluidSim {
             d.set_item("elements", m.last_voxels)?;
             d.set_item("solve_seconds", m.solve_seconds)?;
             d.set_item("force_seconds", m.force_seconds)?;
+            d.set_item("held_updates", m.held_updates)?;
+            d.set_item("hold_change_mean", if m.held_updates > 0 { m.hold_change_sum / m.held_updates as f64 } else { 0.0 })?;
+            d.set_item("hold_change_max", m.hold_change_max)?;
         }
         Ok(d)
     }
@@ -246,9 +251,11 @@ impl FluidSim {
         d.set_item("step", s.step)?;
         d.set_item("run_seconds", self.run_seconds)?;
         if let Some(m) = &self.magnetics {
-            let (mm, last) = m.state();
-            d.set_item("mag_m", out3(py, mm))?;
-            d.set_item("mag_last_step", last.map(|v| v as i64).unwrap_or(-1))?;
+            let ms = m.state();
+            d.set_item("mag_m", out3(py, ms.m))?;
+            d.set_item("mag_last_step", ms.last_solve_step.map(|v| v as i64).unwrap_or(-1))?;
+            d.set_item("mag_x_solved", out3(py, ms.x_solved))?;
+            d.set_item("mag_hold", vec![ms.held_updates as f64, ms.hold_change_sum, ms.hold_change_max].into_pyarray(py))?;
         }
         Ok(d)
     }
@@ -263,15 +270,35 @@ impl FluidSim {
             true => {
                 let mm: PyReadonlyArray2<f64> = get("mag_m")?.extract()?;
                 let last: i64 = get("mag_last_step")?.extract()?;
-                Some((rows3("mag_m", &mm)?, (last >= 0).then_some(last as u64)))
+                // (checkpoints written before the displacement criterion lack the last two:
+                // the next step then updates)
+                let xs = match state.get_item("mag_x_solved")? {
+                    Some(v) => rows3("mag_x_solved", &v.extract::<PyReadonlyArray2<f64>>()?)?,
+                    None => Vec::new(),
+                };
+                let hold = match state.get_item("mag_hold")? {
+                    Some(v) => v.extract::<PyReadonlyArray1<f64>>()?.as_array().to_vec(),
+                    None => vec![0.0; 3],
+                };
+                if hold.len() != 3 {
+                    return Err(PyValueError::new_err(format!("invalid state: mag_hold has {} values, expected 3", hold.len())));
+                }
+                Some(ferrox_coupling::FerrofluidMagneticsState {
+                    m: rows3("mag_m", &mm)?,
+                    last_solve_step: (last >= 0).then_some(last as u64),
+                    x_solved: xs,
+                    held_updates: hold[0] as u64,
+                    hold_change_sum: hold[1],
+                    hold_change_max: hold[2],
+                })
             }
             false => None,
         };
         // the fluid first (it validates the state), then the magnetic side
         self.sim.set_state(s).map_err(to_py)?;
         self.run_seconds = run_seconds;
-        if let (Some(m), Some((mm, last))) = (self.magnetics.as_mut(), mag) {
-            m.set_state(mm, last);
+        if let (Some(m), Some(ms)) = (self.magnetics.as_mut(), mag) {
+            m.set_state(ms);
         }
         Ok(())
     }
