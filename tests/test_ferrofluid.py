@@ -148,14 +148,17 @@ def test_displacement_criterion_holds_the_magnetization_and_resumes_bit_for_bit(
     assert a["magnetics"]["solves"] == b["magnetics"]["solves"] == a["steps"] == 10
     assert (tmp_path / "every1" / "series.csv").read_text() == (tmp_path / "tiny" / "series.csv").read_text()
     # 0.03 spacings at dt = 2e-5 s: the fluid needs several steps to move that far, so the
-    # magnetization is held between solves, and each solve after a hold measures the change
+    # grouped solution is held between solves (as a field of position), and each solve after
+    # a hold measures the change it finds. Bound: the magnetization varies on the scale of
+    # the 3 mm gap to the magnet, so a move of 0.03 x 0.5 mm changes it by ~5e-3 at most
+    # where it moved, less on average; the field's change must stay below 1e-2
     held = ["run.t_end=0.002", "run.checkpoint_every=30", "magnetics.resolve_displacement=0.03"]
     full = _run(tmp_path, "held", held)
     st = full["magnetics"]
     assert full["steps"] == 100
     assert 1 < st["solves"] < full["steps"] // 3
     assert st["held_updates"] >= 1
-    assert 0 < st["hold_change_mean"] <= st["hold_change_max"] < 0.05
+    assert 0 < st["hold_change_mean"] <= st["hold_change_max"] < 1e-2
     # interrupted inside a hold (checkpoint at step 30), resumed: the same outputs, so the
     # checkpoint carries the held magnetization and the positions of the last solve
     r = _run(tmp_path, "part", held, stop_after=40)

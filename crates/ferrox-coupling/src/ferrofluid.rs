@@ -22,8 +22,12 @@
 //! (the same fit as the pressure correction), so a field that only presses the fluid
 //! together is balanced by the pressure it produces.
 //!
-//! The magnetic solve is static; between updates the particle magnetizations are held (they
-//! move with their particles) and the force is re-evaluated at the new positions. An update
+//! The magnetic solve is static; between updates the force is re-evaluated at the new
+//! positions with the magnetization of the last update: with grouping, the voxels' fits of
+//! that solution evaluated where each particle is now (the field stays where the solve put
+//! it); with the direct solve, each particle's value carried along (a particle's M moves with
+//! it, which also moves the field with the fluid: a surface that rises keeps the stronger M it
+//! had nearer the magnet). An update
 //! comes every `every` steps, or, with `resolve_displacement` > 0, once any fluid particle
 //! has moved more than that many spacings since the last one (`every` is then the longest
 //! hold). Each update after a hold measures what the hold cost: the relative change
@@ -32,7 +36,7 @@
 use ferrox_core::vec3::{dot, Vec3};
 use ferrox_core::{FerroxError, Result};
 use ferrox_fluid::{BodyForce, ForceContext, FLUID};
-use ferrox_magnetics::grouping::GroupingOptions;
+use ferrox_magnetics::grouping::{GroupedField, GroupingOptions};
 use ferrox_magnetics::{Elements, MagneticSystem, Shape, Solution, SolveOptions, Source, MU0};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -105,6 +109,9 @@ pub struct FerrofluidMagnetics {
     last_solve_step: Option<u64>,
     /// Particle positions at the last update (all particles, walls included).
     x_solved: Vec<Vec3>,
+    /// The grouped solution of the last update as a field of position (grouped solve only;
+    /// rebuilt from `x_solved` after a checkpoint is loaded).
+    field: Option<GroupedField>,
 }
 
 /// What a checkpoint keeps of the magnetic side to continue bit for bit.
@@ -165,6 +172,7 @@ impl FerrofluidMagnetics {
             hold_change_max: 0.0,
             last_solve_step: None,
             x_solved: vec![],
+            field: None,
         })
     }
 
@@ -176,20 +184,18 @@ impl FerrofluidMagnetics {
         MagneticSystem::new(self.sources.clone(), el)
     }
 
-    /// Solves for the magnetization [A/m] of the fluid particles `xf`.
-    pub fn magnetize(&mut self, xf: &[Vec3]) -> Result<Vec<Vec3>> {
-        let t = Instant::now();
+    /// Solves for the magnetization [A/m] of the fluid particles `xf`, with the grouped
+    /// solution as a field of position (grouped solve only).
+    fn solve_at(&self, xf: &[Vec3]) -> Result<(Vec<Vec3>, ferrox_magnetics::SolveReport, usize, Option<GroupedField>)> {
         let sys = self.system(xf)?;
-        let (m, rep) = match self.solve {
+        let (m, rep, voxels, field) = match self.solve {
             FluidMagneticSolve::Grouped { voxel, min_particles } => {
-                let (m, rep, g) = sys.solve_grouped(&self.options, &GroupingOptions { voxel, min_particles })?;
-                self.last_voxels = g.voxels;
-                (m, rep)
+                let (m, rep, g, field) = sys.solve_grouped_field(&self.options, &GroupingOptions { voxel, min_particles })?;
+                (m, rep, g.voxels, Some(field))
             }
             FluidMagneticSolve::Direct => {
                 let sol = sys.solve(&self.options)?;
-                self.last_voxels = xf.len();
-                (sol.m.clone(), sol.report.clone())
+                (sol.m.clone(), sol.report.clone(), xf.len(), None)
             }
         };
         if !(rep.relative_residual <= self.options.gmres.tolerance.max(1e-6)) || m.iter().any(|v| !v.iter().all(|c| c.is_finite())) {
@@ -198,11 +204,33 @@ impl FerrofluidMagnetics {
                 detail: format!("did not converge: relative residual {:.3e} after {} iterations", rep.relative_residual, rep.iterations),
             });
         }
+        Ok((m, rep, voxels, field))
+    }
+
+    /// Solves for the magnetization [A/m] of the fluid particles `xf`.
+    pub fn magnetize(&mut self, xf: &[Vec3]) -> Result<Vec<Vec3>> {
+        let t = Instant::now();
+        let (m, rep, voxels, field) = self.solve_at(xf)?;
+        self.field = field;
+        self.last_voxels = voxels;
         self.last_iterations = rep.iterations;
         self.last_residual = rep.relative_residual;
         self.solves += 1;
         self.solve_seconds += t.elapsed().as_secs_f64();
         Ok(m)
+    }
+
+    /// The magnetization between updates: the last grouped solution's field at the current
+    /// positions (a particle beyond its reach keeps its value), else the values held.
+    fn held(&self, ctx: &ForceContext<'_>) -> Vec<Vec3> {
+        match &self.field {
+            Some(f) => (0..ctx.x.len())
+                .into_par_iter()
+                .with_min_len(1024)
+                .map(|i| if ctx.kind[i] == FLUID { f.at(ctx.x[i]).unwrap_or(self.m[i]) } else { [0.0; 3] })
+                .collect(),
+            None => self.m.clone(),
+        }
     }
 
     /// Sets the displacement criterion (see the module notes); validated.
@@ -227,6 +255,7 @@ impl FerrofluidMagnetics {
         }
     }
     pub fn set_state(&mut self, s: FerrofluidMagneticsState) {
+        self.field = None;
         self.m = s.m;
         self.last_solve_step = s.last_solve_step;
         self.x_solved = s.x_solved;
@@ -277,34 +306,49 @@ impl BodyForce for FerrofluidMagnetics {
                     || (self.resolve_displacement > 0.0 && self.moved_too_far(ctx))
             }
         };
+        let grouped = matches!(self.solve, FluidMagneticSolve::Grouped { .. });
+        let fl: Vec<usize> = (0..n).filter(|&i| ctx.kind[i] == FLUID).collect();
+        if !due && grouped && self.field.is_none() {
+            // (a checkpoint was loaded inside a hold: the field of the last update, solved
+            // again at its positions; deterministic, so the run goes on as it would have)
+            if self.x_solved.len() == n {
+                let xs: Vec<Vec3> = fl.iter().map(|&i| self.x_solved[i]).collect();
+                let t = Instant::now();
+                self.field = self.solve_at(&xs)?.3;
+                self.solve_seconds += t.elapsed().as_secs_f64();
+            }
+        }
         if due {
-            let fl: Vec<usize> = (0..n).filter(|&i| ctx.kind[i] == FLUID).collect();
             let xf: Vec<Vec3> = fl.iter().map(|&i| ctx.x[i]).collect();
+            // the magnetization the hold would give now, to measure what the hold cost
+            let before = match (self.last_solve_step, self.m.len() == n) {
+                (Some(s), true) if ctx.step > s + 1 => Some(self.held(ctx)),
+                _ => None,
+            };
             let mf = self.magnetize(&xf)?;
             let mut m = vec![[0.0; 3]; n];
             for (k, &i) in fl.iter().enumerate() {
                 m[i] = mf[k];
             }
-            // what the hold cost: the change the update finds in the held magnetizations
-            if let (Some(s), true) = (self.last_solve_step, self.m.len() == n) {
-                if ctx.step > s + 1 {
-                    let (mut dn, mut nn) = (0.0, 0.0);
-                    for &i in &fl {
-                        let d = [m[i][0] - self.m[i][0], m[i][1] - self.m[i][1], m[i][2] - self.m[i][2]];
-                        dn += dot(d, d);
-                        nn += dot(m[i], m[i]);
-                    }
-                    if nn > 0.0 {
-                        let c = (dn / nn).sqrt();
-                        self.held_updates += 1;
-                        self.hold_change_sum += c;
-                        self.hold_change_max = self.hold_change_max.max(c);
-                    }
+            if let Some(b) = before {
+                let (mut dn, mut nn) = (0.0, 0.0);
+                for &i in &fl {
+                    let d = [m[i][0] - b[i][0], m[i][1] - b[i][1], m[i][2] - b[i][2]];
+                    dn += dot(d, d);
+                    nn += dot(m[i], m[i]);
+                }
+                if nn > 0.0 {
+                    let c = (dn / nn).sqrt();
+                    self.held_updates += 1;
+                    self.hold_change_sum += c;
+                    self.hold_change_max = self.hold_change_max.max(c);
                 }
             }
             self.m = m;
             self.last_solve_step = Some(ctx.step);
             self.x_solved = ctx.x.to_vec();
+        } else if self.field.is_some() {
+            self.m = self.held(ctx);
         }
         let t = Instant::now();
         let phi: Vec<f64> = (0..n).map(|i| if ctx.kind[i] == FLUID { self.potential(self.m[i]) } else { 0.0 }).collect();

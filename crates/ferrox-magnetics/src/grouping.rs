@@ -65,9 +65,84 @@ fn groupable(el: &Elements) -> Vec<bool> {
     g
 }
 
+/// How one kept voxel interpolates the material magnetization (in voxel units relative to its
+/// element's centre).
+#[derive(Debug, Clone)]
+enum VoxelFit {
+    Quadratic([[f64; 10]; 3]),
+    Linear([[f64; 4]; 3]),
+    Constant(Vec3),
+}
+
+/// The grouped solution as a field of position: the kept voxels' fits of the material
+/// magnetization, evaluated where a particle is now. Between magnetic solves a moving fluid
+/// takes its magnetization from here (the field stays where the solve put it, while the
+/// particles move through it) instead of carrying each particle's value along.
+#[derive(Debug, Clone, Default)]
+pub struct GroupedField {
+    lo: Vec3,
+    h: f64,
+    index: HashMap<[i64; 3], usize>,
+    centre: Vec<Vec3>,
+    fit: Vec<VoxelFit>,
+    mat: Vec<Vec3>,
+    /// Per voxel and component, the range a fitted value must stay in (the samples' range
+    /// widened as in the solve); outside it the voxel's constant is used.
+    range: Vec<(Vec3, Vec3)>,
+}
+
+impl GroupedField {
+    fn key(&self, p: Vec3) -> [i64; 3] {
+        let h = self.h;
+        [((p[0] - self.lo[0]) / h).floor() as i64, ((p[1] - self.lo[1]) / h).floor() as i64, ((p[2] - self.lo[2]) / h).floor() as i64]
+    }
+
+    fn eval(&self, v: usize, p: Vec3) -> Vec3 {
+        let (c, h) = (self.centre[v], self.h);
+        let r = [(p[0] - c[0]) / h, (p[1] - c[1]) / h, (p[2] - c[2]) / h];
+        match &self.fit[v] {
+            VoxelFit::Quadratic(coef) => eval_quadratic(coef, r),
+            VoxelFit::Linear(coef) => eval_linear(coef, r),
+            VoxelFit::Constant(m) => *m,
+        }
+    }
+
+    /// Material magnetization [A/m] at `p`: the fit of the kept voxel holding `p` (its
+    /// constant where the fit leaves the sampled range), else the constant of the nearest
+    /// kept voxel among its 26 neighbours; None with no kept voxel that near.
+    pub fn at(&self, p: Vec3) -> Option<Vec3> {
+        let k = self.key(p);
+        if let Some(&v) = self.index.get(&k) {
+            let m = self.eval(v, p);
+            let (lo, hi) = self.range[v];
+            let inside = (0..3).all(|d| m[d] >= lo[d] && m[d] <= hi[d]);
+            return Some(if inside { m } else { self.mat[v] });
+        }
+        let mut best: Option<(i64, usize)> = None;
+        for dz in -1..=1i64 {
+            for dy in -1..=1i64 {
+                for dx in -1..=1i64 {
+                    if let Some(&u) = self.index.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        let d = dx * dx + dy * dy + dz * dz;
+                        if best.is_none_or(|(bd, _)| d < bd) {
+                            best = Some((d, u));
+                        }
+                    }
+                }
+            }
+        }
+        best.map(|(_, u)| self.mat[u])
+    }
+}
+
 impl MagneticSystem {
     /// Solves with grouping; returns the magnetization of every element of this system.
     pub fn solve_grouped(&self, opts: &SolveOptions, gopts: &GroupingOptions) -> Result<(Vec<Vec3>, SolveReport, GroupingReport)> {
+        self.solve_grouped_field(opts, gopts).map(|(m, rep, g, _)| (m, rep, g))
+    }
+
+    /// [`Self::solve_grouped`], with the solution also as a [`GroupedField`] of position.
+    pub fn solve_grouped_field(&self, opts: &SolveOptions, gopts: &GroupingOptions) -> Result<(Vec<Vec3>, SolveReport, GroupingReport, GroupedField)> {
         self.validate()?;
         if !(gopts.voxel.is_finite() && gopts.voxel > 0.0) {
             return Err(FerroxError::invalid("voxel", gopts.voxel, "finite and > 0 (metres)"));
@@ -210,6 +285,8 @@ impl MagneticSystem {
         }
         // material magnetization of each kept voxel
         let index: HashMap<[i64; 3], usize> = kept.iter().enumerate().map(|(v, k)| (*k, v)).collect();
+        let mut fits: Vec<VoxelFit> = Vec::with_capacity(kept.len());
+        let mut ranges: Vec<(Vec3, Vec3)> = Vec::with_capacity(kept.len());
         let mat: Vec<Vec3> = (0..kept.len())
             .map(|v| {
                 let mv = sol.m[slot[v]];
@@ -248,36 +325,35 @@ impl MagneticSystem {
             // (a component that is zero up to noise, e.g. by symmetry, gets a margin from the
             // vectors' size so that its noise cannot reject a fit good in the others)
             let size = vals.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).fold(0.0, f64::max);
-            let bounded = |vals_at: &[Vec3]| {
-                vals_at.iter().all(|v| {
-                    (0..3).all(|d| {
-                        let margin = 0.25 * (hi_v[d] - lo_v[d]) + 0.01 * size;
-                        v[d] >= lo_v[d] - margin && v[d] <= hi_v[d] + margin
-                    })
-                })
-            };
+            let margin: Vec3 = std::array::from_fn(|d| 0.25 * (hi_v[d] - lo_v[d]) + 0.01 * size);
+            let range: (Vec3, Vec3) = (std::array::from_fn(|d| lo_v[d] - margin[d]), std::array::from_fn(|d| hi_v[d] + margin[d]));
+            let bounded = |vals_at: &[Vec3]| vals_at.iter().all(|v| (0..3).all(|d| v[d] >= range.0[d] && v[d] <= range.1[d]));
             let members = &bins[k];
-            let quad: Option<Vec<Vec3>> = fit_quadratic(&pts, None, &vals)
-                .map(|coef| members.iter().map(|&i| eval_quadratic(&coef, rel(el.centers[i]))).collect::<Vec<_>>())
-                .filter(|v| bounded(v));
-            let values = match quad {
-                Some(v) => v,
+            let quad = fit_quadratic(&pts, None, &vals).and_then(|coef| {
+                let v: Vec<Vec3> = members.iter().map(|&i| eval_quadratic(&coef, rel(el.centers[i]))).collect();
+                bounded(&v).then_some((v, VoxelFit::Quadratic(coef)))
+            });
+            let (values, fit) = match quad {
+                Some(vf) => vf,
                 None => {
-                    let lin: Option<Vec<Vec3>> = fit_linear(&pts, None, &vals)
-                        .map(|coef| members.iter().map(|&i| eval_linear(&coef, rel(el.centers[i]))).collect::<Vec<_>>())
-                        .filter(|v| bounded(v));
+                    let lin = fit_linear(&pts, None, &vals).and_then(|coef| {
+                        let v: Vec<Vec3> = members.iter().map(|&i| eval_linear(&coef, rel(el.centers[i]))).collect();
+                        bounded(&v).then_some((v, VoxelFit::Linear(coef)))
+                    });
                     match lin {
-                        Some(v) => {
+                        Some(vf) => {
                             rep.linear_voxels += 1;
-                            v
+                            vf
                         }
                         None => {
                             rep.constant_voxels += 1;
-                            vec![mat[v]; members.len()]
+                            (vec![mat[v]; members.len()], VoxelFit::Constant(mat[v]))
                         }
                     }
                 }
             };
+            fits.push(fit);
+            ranges.push(range);
             for (&i, val) in members.iter().zip(values) {
                 m[i] = val;
             }
@@ -312,7 +388,8 @@ impl MagneticSystem {
                 };
             }
         }
-        Ok((m, sol.report, rep))
+        let field = GroupedField { lo, h, index, centre: boxes.iter().map(|b| b.0).collect(), fit: fits, mat, range: ranges };
+        Ok((m, sol.report, rep, field))
     }
 }
 

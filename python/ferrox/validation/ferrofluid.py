@@ -71,6 +71,36 @@ def dome(out: Path) -> dict:
     return res
 
 
+def hold(out: Path, t_end=0.01) -> dict:
+    """What holding the magnetization between solves costs: a small dome (6 mm dish, 2 mm
+    layer, 0.5 mm spacing, 1 mm voxels, magnet 3 mm below) at the thesis's fixed dt = 2e-5 s,
+    solved every step and with the displacement criterion at several bounds; the centre
+    height against the every-step run, the solves, the change each update found."""
+    from ferrox.cases import ferrofluid_dome_coarse
+    from ferrox.config import load_case
+    from ferrox.fluidcase import run_fluid_case
+    small = ["geometry.container_radius=0.006", "geometry.depth=0.002", "geometry.wall_height=0.005",
+             "fluid.spacing=0.0005", "magnetics.magnet_gap=0.003", "magnetics.voxel=0.001", "run.dt=2e-5",
+             f"run.t_end={t_end}", "run.output_every=0.001", "run.checkpoint_every=100000"]
+    rows, ref = [], None
+    for bound in (0.0, 0.05, 0.1, 0.2, 0.5):
+        sets = small + (["magnetics.every=1000", f"magnetics.resolve_displacement={bound}"] if bound else [])
+        case = load_case(ferrofluid_dome_coarse().model_dump(exclude_none=True), sets)
+        folder = out / f"hold_{bound:g}"
+        s = run_fluid_case(case, folder, echo=lambda m: None, progress=False)
+        tab = np.genfromtxt(folder / "series.csv", delimiter=",", names=True)
+        c = tab["center_height_m"]
+        if ref is None:
+            ref = c
+        st = s["magnetics"]
+        rows.append({"resolve_displacement": bound, "steps": s["steps"], "solves": st["solves"],
+                     "hold_change_mean": st["hold_change_mean"], "hold_change_max": st["hold_change_max"],
+                     "center_height_mm_end": float(c[-1] * 1e3),
+                     "center_height_rel_to_every_step_max": float(np.max(np.abs(c[1:] / ref[1:] - 1))),
+                     "solve_s": st["solve_seconds"], "run_s": s["timings_s"]["run"]})
+    return {"rows": rows}
+
+
 def equilibrium(spacing=1e-3, radius=0.02, depth=0.005, gap=0.010, t_end=0.6, viscosity=0.09) -> dict:
     """The dome at rest: with the fluid settled, the free surface is an equipotential of
     rho g z - phi - mu0 M_n^2 / 2 + gamma kappa (phi = mu0 |M|^2 / (2 chi), the Kelvin
