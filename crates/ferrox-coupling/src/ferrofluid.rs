@@ -27,10 +27,9 @@
 //! that solution evaluated where each particle is now (the field stays where the solve put
 //! it); with the direct solve, each particle's value carried along (a particle's M moves with
 //! it, which also moves the field with the fluid: a surface that rises keeps the stronger M it
-//! had nearer the magnet). An update
-//! comes every `every` steps, or, with `resolve_displacement` > 0, once any fluid particle
-//! has moved more than that many spacings since the last one (`every` is then the longest
-//! hold). Each update after a hold measures what the hold cost: the relative change
+//! had nearer the magnet). An update comes every `every` steps, or, with
+//! `resolve_displacement` > 0, once any fluid particle has moved more than that many spacings
+//! since the last one (`every` is then the longest hold). Each update after a hold measures what the hold cost: the relative change
 //! |M_new - M_held| / |M_new| (2-norms over the fluid particles), kept as its mean and maximum.
 
 use ferrox_core::vec3::{dot, Vec3};
