@@ -345,7 +345,12 @@ impl BodyForce for FerrofluidMagnetics {
             }
             self.m = m;
             self.last_solve_step = Some(ctx.step);
-            self.x_solved = ctx.x.to_vec();
+            // the positions of this update matter only when the next step may hold (they
+            // measure the displacement and rebuild the field on resume)
+            if self.every > 1 || self.resolve_displacement > 0.0 {
+                self.x_solved.clear();
+                self.x_solved.extend_from_slice(ctx.x);
+            }
         } else if self.field.is_some() {
             self.m = self.held(ctx);
         }
