@@ -412,10 +412,9 @@ impl MagneticSystem {
             Some(b) => (el.bodies[b].start, el.bodies[b].end),
             None => (0, 0),
         };
-        for j in 0..el.len() {
-            if j >= skip_lo && j < skip_hi {
-                continue;
-            }
+        // The excluded body is one contiguous range: walk the two ranges around it rather
+        // than testing every element (a body's own wrenches would otherwise cost O(N^2)).
+        for j in (0..skip_lo).chain(skip_hi..el.len()) {
             let mj = m[j];
             if mj == [0.0; 3] {
                 continue;
