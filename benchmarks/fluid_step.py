@@ -2,7 +2,10 @@
 at several sizes: a dam-break column (a wide, 2a tall) in a tank, the flow's first steps.
 Each size runs in its own process (peak memory from getrusage); medians over the steps.
 
-    python benchmarks/fluid_step.py [--sizes 1e4,1e5,3.6e5] [--steps 5]
+    python benchmarks/fluid_step.py [--sizes 1e4,1e5,3.6e5] [--steps 5] [--preconditioners jacobi,amg]
+
+Each size runs once per pressure preconditioner (Jacobi, smoothed-aggregation multigrid), the
+two one after the other, so the rows of a size compare on the same machine state.
 
 Writes benchmarks/results/fluid_step.json and .md.
 """
@@ -21,7 +24,7 @@ sys.path.insert(0, str(HERE))
 from each_in_process import run_each  # noqa: E402
 
 
-def one(n_fluid: float, steps: int) -> dict:
+def one(n_fluid: float, steps: int, preconditioner: str = "jacobi") -> dict:
     import numpy as np
 
     import ferrox as fx
@@ -29,7 +32,7 @@ def one(n_fluid: float, steps: int) -> dict:
     # column of n_per_a x 2 n_per_a x w with w = n_per_a / 2: n = n_per_a^3
     n_per_a = max(4, int(round(n_fluid ** (1 / 3))))
     fluid, walls, h = dam_break_setup(0.05715, n_per_a, max(2, n_per_a // 2))
-    sim = fx.FluidSimulation(fluid, walls, spacing=h, dt=2e-4)
+    sim = fx.FluidSimulation(fluid, walls, spacing=h, dt=2e-4, pressure_preconditioner=preconditioner)
     per, split = [], []
     keys = ["stencils", "surface", "assembly", "pressure_solve", "update"]
     last = sim.timings()
@@ -41,7 +44,7 @@ def one(n_fluid: float, steps: int) -> dict:
         split.append({k: now[k] - last[k] for k in keys} | {"its": now["pressure_iterations"] - last["pressure_iterations"]})
         last = now
     med = lambda v: float(np.median(v))  # noqa: E731
-    return {"fluid": len(fluid), "walls": len(walls), "steps": steps, "s_per_step": med(per),
+    return {"fluid": len(fluid), "walls": len(walls), "steps": steps, "preconditioner": preconditioner, "s_per_step": med(per),
             **{f"{k}_s": med([s[k] for s in split]) for k in keys},
             "pressure_iterations": med([s["its"] for s in split]),
             "mean_neighbours": sim.last_report()["mean_neighbours"],
@@ -53,21 +56,27 @@ def main():
     ap.add_argument("--sizes", default="1e4,1e5,3.6e5")
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--one", type=float, default=None)
+    ap.add_argument("--preconditioners", default="jacobi,amg")
+    ap.add_argument("--preconditioner", default="jacobi", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one is not None:
-        print(json.dumps(one(a.one, a.steps)))
+        print(json.dumps(one(a.one, a.steps, a.preconditioner)))
         return
-    rows = run_each(__file__, a.sizes.split(","), a.steps, "requested")
+    rows = []
+    for size in a.sizes.split(","):
+        for pc in a.preconditioners.split(","):
+            r = run_each(__file__, [size], a.steps, "requested", ["--preconditioner", pc])[0]
+            rows.append(r | {"preconditioner": pc})
     res = HERE / "results"
     res.mkdir(exist_ok=True)
     (res / "fluid_step.json").write_text(json.dumps(rows, indent=1))
-    lines = ["| fluid | walls | s/step | stencils | surface | assembly | pressure solve | update | BiCGStab(2) products | peak RSS |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| fluid | walls | pressure preconditioner | s/step | stencils | surface | assembly | pressure solve | update | BiCGStab(2) products | peak RSS |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['requested']:.0f} | failed | | | | | | | | |")
+            lines.append(f"| {r['requested']:.0f} | failed | {r['preconditioner']} | | | | | | | | |")
             continue
-        lines.append(f"| {r['fluid']} | {r['walls']} | {r['s_per_step']:.3f} | {r['stencils_s']:.3f} | {r['surface_s']:.3f} | "
+        lines.append(f"| {r['fluid']} | {r['walls']} | {r['preconditioner']} | {r['s_per_step']:.3f} | {r['stencils_s']:.3f} | {r['surface_s']:.3f} | "
                      f"{r['assembly_s']:.3f} | {r['pressure_solve_s']:.3f} | {r['update_s']:.3f} | {r['pressure_iterations']:.0f} | "
                      f"{r['peak_rss_MiB']:.0f} MiB |")
     (res / "fluid_step.md").write_text("\n".join(lines) + "\n")

@@ -7,6 +7,7 @@ point for the large sizes. Writes benchmarks/results/scaling.{json,md,png}.
 
     python benchmarks/scaling.py [--cap 300]
     python benchmarks/scaling.py --target-rows   # issue 3's 27k / 64k / 125k rows only
+    python benchmarks/scaling.py --sizes 100     # re-run these sizes only, merged into scaling.json
 
 `--target-rows`: ferrox FFT (CG) and magpylib-material-response at 30^3, 40^3 and 50^3 cells,
 the two interleaved in one run (ferrox medians of 3 in its process, the peer one run per
@@ -77,14 +78,21 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--cap", type=float, default=300.0)
     ap.add_argument("--target-rows", action="store_true")
+    ap.add_argument("--sizes", default=None, help="comma-separated n: re-run only these points of each series "
+                    "(skipping a series that already failed at a smaller n) and merge them into scaling.json")
     a = ap.parse_args()
     peer = peer_python()
     if a.target_rows:
         return target_rows(peer, a.cap)
-    rows = []
+    only = None if a.sizes is None else {int(s) for s in a.sizes.split(",")}
+    old = json.loads((HERE / "results" / "scaling.json").read_text()) if only else []
+    rows = [r for r in old if r["n"] not in only] if only else []
     for impl, solver, ns in SERIES:
         py = sys.executable if impl == "ferrox" else peer
+        failed_below = lambda n: any(r["impl"] == impl and r["solver"] == solver and r["n"] < n and "error" in r for r in rows)  # noqa: E731
         for n in ns:
+            if only is not None and (n not in only or failed_below(n)):
+                continue
             r = point(py, impl, solver, n, a.cap)
             rows.append(r)
             print(json.dumps({k: r.get(k) for k in ("impl", "solver", "n", "median_s", "peak_rss_MiB", "error")}), flush=True)

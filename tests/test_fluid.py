@@ -96,6 +96,7 @@ def test_instability_stops_with_the_last_good_state():
     ({"dt": "fast"}, "dt"),
     ({"cfl": 2.0}, "cfl"),
     ({"surface_threshold": 1.2}, "surface_threshold"),
+    ({"pressure_preconditioner": "ilu"}, "pressure_preconditioner"),
 ])
 def test_bad_input_names_the_field(kw, field):
     x = fx.fluid_block(LO, HI, H)
@@ -184,3 +185,21 @@ def test_periodic_channel_poiseuille_and_its_input_checks():
         fx.FluidSimulation(x, w, spacing=h, bounds=bounds, periodic=(True, False))
     with pytest.raises(ValueError, match="bounds"):  # a period shorter than two radii
         fx.FluidSimulation(x, w, spacing=h, bounds=((0, 0, -1.0), (4 * h, 4 * h, 1.0)), periodic=(True, True, False))
+
+
+def test_multigrid_pressure_preconditioner_gives_the_same_flow_in_fewer_products():
+    # the first steps of a dam break (12 x 24 x 6 column, 1728 unknowns): both preconditioners
+    # solve the same pressure equation to a relative residual of 1e-10, so after 5 steps the
+    # positions agree to the solves' tolerance (1e-9 of the column's height); the multigrid
+    # cycle (ferrox_core::amg) needs fewer BiCGStab(2) products than the diagonal
+    from ferrox.validation.fluid import dam_break_setup
+
+    runs = {}
+    for pc in ("jacobi", "amg"):
+        fluid, walls, h = dam_break_setup(0.05, 12, 6)
+        sim = fx.FluidSimulation(fluid, walls, spacing=h, dt=2e-4, pressure_tolerance=1e-10, pressure_preconditioner=pc)
+        sim.run(steps=5)
+        runs[pc] = (sim.positions.copy(), sim.timings()["pressure_iterations"])
+    (xj, itj), (xa, ita) = runs["jacobi"], runs["amg"]
+    assert np.abs(xa - xj).max() < 1e-9 * 0.1
+    assert ita < itj / 2, (ita, itj)

@@ -277,7 +277,10 @@ class FluidSimulation:
     None); ``spacing``: the initial particle spacing h [m]; ``radius_factor``: influence
     radius R / h; ``dt``: a fixed step [s] or ``"adaptive"`` (CFL ``cfl``, viscous and
     capillary limits, at most ``dt_max``); ``pressure_tolerance``: BiCGStab(2) relative
-    residual; ``density_correction``: relaxation beta of the one-sided number-density term in
+    residual; ``pressure_preconditioner``: ``"amg"`` (one smoothed-aggregation
+    multigrid cycle per application, the hierarchy rebuilt each step; BiCGStab(2) products flat
+    in the resolution) or ``"jacobi"`` (the diagonal): the same pressure to the tolerance
+    (docs/benchmarks.md); ``density_correction``: relaxation beta of the one-sided number-density term in
     the pressure source (0 turns it off); ``collision_distance`` (in spacings, 0 turns it off)
     and ``collision_restitution``: the collision stabilizer, an inelastic collision between
     two fluid particles that still approach each other closer than that distance (see
@@ -294,7 +297,8 @@ class FluidSimulation:
                  viscosity: float = 1e-3, surface_tension: float = 0.0, gravity=(0.0, 0.0, -9.81),
                  velocities=None, radius_factor: float = 2.6, surface_threshold: float = 0.97,
                  dt="adaptive", cfl: float = 0.2, dt_max: float = 1e-3, pressure_tolerance: float = 1e-8,
-                 max_pressure_iterations: int = 20000, density_correction: float = 0.05,
+                 max_pressure_iterations: int = 20000, pressure_preconditioner: str = "amg",
+                 density_correction: float = 0.05,
                  collision_distance: float = COLLISION_DISTANCE, collision_restitution: float = COLLISION_RESTITUTION,
                  bounds=None, periodic=(False, False, False), magnetics: FerrofluidMagnetics | None = None):
         xf, _ = _points("fluid", fluid)
@@ -316,6 +320,8 @@ class FluidSimulation:
             dt_fixed = 0.0
         else:
             dt_fixed = _scalar("dt", dt, lo=0.0, lo_open=True)
+        if pressure_preconditioner not in ("jacobi", "amg"):
+            raise ValueError(f"invalid pressure_preconditioner = {pressure_preconditioner!r}: 'jacobi' or 'amg'")
         self.n_fluid = len(xf)
         x = np.vstack([xf, walls.positions])
         v = np.vstack([vf, np.zeros_like(walls.positions)])
@@ -344,7 +350,7 @@ class FluidSimulation:
             float(viscosity), float(surface_tension), _vec3("gravity", gravity), float(spacing), float(radius_factor),
             float(surface_threshold), dt_fixed, float(cfl), 0.125, 0.5, float(dt_max), float(pressure_tolerance),
             int(max_pressure_iterations), 2, float(density_correction), lo, hi, per,
-            float(collision_distance), float(collision_restitution))
+            float(collision_distance), float(collision_restitution), pressure_preconditioner)
         self.magnetics = magnetics
         if magnetics is not None:
             if not isinstance(magnetics, FerrofluidMagnetics):

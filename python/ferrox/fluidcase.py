@@ -98,6 +98,7 @@ class FluidRunSpec(_Strict):
     output_every: float = Field(gt=0, description="output interval [s]")
     checkpoint_every: int = Field(200, ge=1, description="steps between checkpoints")
     pressure_tolerance: float = Field(1e-8, gt=0, lt=1)
+    pressure_preconditioner: Literal["jacobi", "amg"] = "amg"
 
 
 class FluidCase(_Strict):
@@ -203,7 +204,8 @@ def _simulation(case: FluidCase, x, w, v) -> fl.FluidSimulation:
                               surface_tension=f.surface_tension, gravity=case.gravity, velocities=v,
                               radius_factor=f.radius_factor, collision_distance=f.collision_distance,
                               collision_restitution=f.collision_restitution, dt=r.dt, cfl=r.cfl, dt_max=r.dt_max,
-                              pressure_tolerance=r.pressure_tolerance, magnetics=_ferrofluid(case))
+                              pressure_tolerance=r.pressure_tolerance, pressure_preconditioner=r.pressure_preconditioner,
+                              magnetics=_ferrofluid(case))
 
 
 def center_height(x, depth: float, spacing: float) -> float:

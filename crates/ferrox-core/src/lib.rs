@@ -2,6 +2,7 @@
 //!
 //! Nothing in here knows about physics; the physics crates build on it.
 
+pub mod amg;
 pub mod cells;
 pub mod error;
 pub mod krylov;

@@ -105,13 +105,23 @@ impl BicgstabOptions {
 /// the `x` passed in (warm start). `iterations` in the report counts matrix-vector products.
 pub fn bicgstab_l(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions) -> Result<KrylovReport> {
     opts.validate()?;
-    let n = a.n;
-    let l = opts.ell;
     let diag = a.diagonal();
     if let Some(r) = diag.iter().position(|d| !(d.is_finite() && *d != 0.0)) {
         return Err(FerroxError::Numerical { context: "BiCGStab(l) Jacobi preconditioner".into(), detail: format!("row {r} has diagonal {}", diag[r]) });
     }
     let dinv: Vec<f64> = diag.iter().map(|d| 1.0 / d).collect();
+    let jacobi = |v: &[f64], out: &mut [f64]| {
+        out.par_iter_mut().zip(v.par_iter()).zip(dinv.par_iter()).for_each(|((t, v), d)| *t = v * d);
+    };
+    bicgstab_l_with(a, b, x, opts, &jacobi)
+}
+
+/// [`bicgstab_l`] with a general right preconditioner: `precond(v, out)` writes `M^-1 v`
+/// (a fixed linear operator, e.g. one multigrid cycle, [`crate::amg::Amg::apply`]).
+pub fn bicgstab_l_with(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync)) -> Result<KrylovReport> {
+    opts.validate()?;
+    let n = a.n;
+    let l = opts.ell;
     let bnorm = det_dot(b, b).sqrt();
     if !bnorm.is_finite() {
         let r = b.iter().position(|v| !v.is_finite()).unwrap_or(0);
@@ -124,7 +134,7 @@ pub fn bicgstab_l(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOption
     // operator A M^-1 applied to v into out (tmp is scratch)
     let mut tmp = vec![0.0; n];
     let apply = |v: &[f64], out: &mut [f64], tmp: &mut Vec<f64>| {
-        tmp.par_iter_mut().zip(v.par_iter()).zip(dinv.par_iter()).for_each(|((t, v), d)| *t = v * d);
+        precond(v, tmp);
         a.matvec(tmp, out);
     };
     let mut r: Vec<Vec<f64>> = vec![vec![0.0; n]; l + 1];
@@ -213,7 +223,8 @@ pub fn bicgstab_l(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOption
         history.push(rel);
     }
     // x = x0 + M^-1 y; report the true residual
-    x.par_iter_mut().zip(y.par_iter()).zip(dinv.par_iter()).for_each(|((xi, yi), d)| *xi += yi * d);
+    precond(&y, &mut tmp);
+    x.par_iter_mut().zip(tmp.par_iter()).for_each(|(xi, ti)| *xi += ti);
     a.matvec(x, &mut tmp);
     let res: Vec<f64> = b.iter().zip(&tmp).map(|(p, q)| p - q).collect();
     let true_rel = det_dot(&res, &res).sqrt() / bnorm;

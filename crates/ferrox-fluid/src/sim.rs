@@ -31,7 +31,8 @@
 
 use crate::stencil::{lattice_number_density, weight, StencilStats, Stencils};
 use crate::surface;
-use ferrox_core::sparse::{bicgstab_l, BicgstabOptions, CsrMatrix};
+use ferrox_core::amg::{Amg, AmgOptions};
+use ferrox_core::sparse::{bicgstab_l, bicgstab_l_with, BicgstabOptions, CsrMatrix};
 use ferrox_core::vec3::{dot, norm, sub, Vec3};
 use ferrox_core::{FerroxError, Result};
 use rayon::prelude::*;
@@ -68,6 +69,17 @@ pub const MAX_SURFACE_OFFSET_WEIGHT: f64 = 1.0;
 pub const FLUID: u8 = 0;
 pub const WALL: u8 = 1;
 
+
+/// The pressure solve's preconditioner: the diagonal (Jacobi), or (the default) one V-cycle of
+/// smoothed-aggregation multigrid per application ([`ferrox_core::amg`], its hierarchy rebuilt every
+/// step from that step's matrix, with the default [`AmgOptions`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PressurePreconditioner {
+    Jacobi,
+    #[default]
+    Amg,
+}
+
 #[derive(Debug, Clone, Copy)]
 pub enum TimeStep {
     Fixed(f64),
@@ -93,6 +105,8 @@ pub struct FluidParams {
     pub surface_threshold: f64,
     pub timestep: TimeStep,
     pub pressure: BicgstabOptions,
+    /// Right preconditioner of the pressure's BiCGStab(2).
+    pub pressure_preconditioner: PressurePreconditioner,
     /// Relaxation beta of the compression correction in the pressure source (0 = off).
     pub density_correction: f64,
     /// Collision stabilizer (the collision model of MPS; Koshizuka, Nobe & Oka, Int. J. Numer.
@@ -956,7 +970,23 @@ impl FluidSim {
         let t3 = Instant::now();
         let mut psol: Vec<f64> = kept.iter().map(|&k| self.p[unknowns[k]]).collect();
         if !psol.is_empty() {
-            let r = bicgstab_l(&a, &b, &mut psol, &prm.pressure).map_err(|e| match e {
+            // multigrid: a hierarchy that cannot be built (a singular coarsest level) or a
+            // solve that does not converge with it falls back to Jacobi from the same start,
+            // so the preconditioner never decides whether a step succeeds
+            let start = psol.clone();
+            let solved = match prm.pressure_preconditioner {
+                PressurePreconditioner::Jacobi => bicgstab_l(&a, &b, &mut psol, &prm.pressure),
+                PressurePreconditioner::Amg => match Amg::new(&a, &AmgOptions::default())
+                    .and_then(|amg| bicgstab_l_with(&a, &b, &mut psol, &prm.pressure, &|v: &[f64], out: &mut [f64]| amg.apply(v, out)))
+                {
+                    Ok(r) => Ok(r),
+                    Err(_) => {
+                        psol.copy_from_slice(&start);
+                        bicgstab_l(&a, &b, &mut psol, &prm.pressure)
+                    }
+                },
+            };
+            let r = solved.map_err(|e| match e {
                 FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged {
                     solver: format!("pressure {solver} at fluid step {} (t = {:.6e} s)", self.step, self.time),
                     iterations,

@@ -23,6 +23,7 @@ fn params(h: f64, gamma: f64, g: f64) -> FluidParams {
         surface_threshold: 0.97,
         timestep: TimeStep::Adaptive { cfl: 0.2, viscous: 0.125, capillary: 0.5, max: 2e-3 },
         pressure: BicgstabOptions { tolerance: 1e-10, max_iterations: 20000, ell: 2 },
+        pressure_preconditioner: Default::default(),
         density_correction: 0.05,
         collision_distance: ferrox_fluid::COLLISION_DISTANCE,
         collision_restitution: ferrox_fluid::COLLISION_RESTITUTION,

@@ -21,7 +21,7 @@ impl FluidSim {
     /// domain for wall particles (rows of fluid particles are ignored); `dt` > 0 fixes the
     /// step, `dt` = 0 selects the adaptive step with (cfl, viscous, capillary, dt_max).
     #[new]
-    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, density_correction, bounds_lo, bounds_hi, periodic=(false, false, false), collision_distance=fl::COLLISION_DISTANCE, collision_restitution=fl::COLLISION_RESTITUTION))]
+    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, density_correction, bounds_lo, bounds_hi, periodic=(false, false, false), collision_distance=fl::COLLISION_DISTANCE, collision_restitution=fl::COLLISION_RESTITUTION, pressure_preconditioner="amg"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         positions: PyReadonlyArray2<f64>,
@@ -49,7 +49,13 @@ impl FluidSim {
         periodic: (bool, bool, bool),
         collision_distance: f64,
         collision_restitution: f64,
+        pressure_preconditioner: &str,
     ) -> PyResult<Self> {
+        let pressure_preconditioner = match pressure_preconditioner {
+            "jacobi" => fl::PressurePreconditioner::Jacobi,
+            "amg" => fl::PressurePreconditioner::Amg,
+            other => return Err(PyValueError::new_err(format!("invalid pressure_preconditioner = {other:?}: 'jacobi' or 'amg'"))),
+        };
         let x = rows3("positions", &positions)?;
         let u = rows3("velocities", &velocities)?;
         let nrm = rows3("wall_normals", &wall_normals)?;
@@ -65,6 +71,7 @@ impl FluidSim {
             surface_threshold,
             timestep,
             pressure: BicgstabOptions { tolerance, max_iterations, ell },
+            pressure_preconditioner,
             density_correction,
             collision_distance,
             collision_restitution,
