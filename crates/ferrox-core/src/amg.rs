@@ -8,8 +8,10 @@
 //! is built serially in a fixed order, rows in parallel.
 //!
 //! - Strength: j is a strong neighbour of i when `|a_ij| >= theta max_k!=i |a_ik|` (relative
-//!   to the row, as the least-squares Laplacian's rows have 30-80 entries of both signs),
-//!   symmetrized.
+//!   to the row, as the least-squares Laplacian's rows have 30-80 entries of both signs; not
+//!   symmetrized, and the smoother damped with the prolongator's omega: together these took
+//!   the 1e5-particle dam break from 10 to 12 products per step for a cheaper setup, which
+//!   dominates the solve; docs/benchmarks.md).
 //! - Aggregation (the paper's three passes): a node whose strong neighbours are all free
 //!   seeds an aggregate with them; free nodes then join a neighbouring aggregate (the
 //!   strongest connection); what is left aggregates with its free neighbours. Nodes with no
@@ -17,7 +19,7 @@
 //! - Prolongator `P = (I - omega D^-1 A_F) T`: `T` the aggregates' indicator (the constant
 //!   near-null space of a Laplacian), `A_F` the strong part of `A` with its weak entries
 //!   lumped onto the diagonal, `omega = 4 / (3 rho(D^-1 A_F))`. Coarse operator `P^T A P`.
-//! - V-cycle: damped Jacobi (`omega = 4 / (3 rho(D^-1 A))`, rows with no off-diagonal
+//! - V-cycle: damped Jacobi (the prolongator's `omega`, rows with no off-diagonal
 //!   solved exactly), `sweeps` before and after the coarse correction; dense LU with partial
 //!   pivoting on the coarsest level. A fixed number of linear sweeps from a zero start: one
 //!   cycle is a fixed linear operator, so it is a valid right preconditioner for BiCGStab(l).
@@ -382,8 +384,8 @@ fn prolongator(a: &Csr, theta: f64) -> Result<Option<(Csr, Vec<f64>)>> {
     if let Some(i) = diag.iter().position(|d| !(d.is_finite() && *d != 0.0)) {
         return Err(FerroxError::Numerical { context: "AMG setup".into(), detail: format!("row {i} has diagonal {}", diag[i]) });
     }
-    // strong neighbours per row, then symmetrized
-    let strong_rows: Vec<Vec<u32>> = (0..n)
+    // strong neighbours per row (columns ascending, as the rows are sorted)
+    let graph: Vec<Vec<u32>> = (0..n)
         .into_par_iter()
         .with_min_len(1024)
         .map(|i| {
@@ -394,16 +396,6 @@ fn prolongator(a: &Csr, theta: f64) -> Result<Option<(Csr, Vec<f64>)>> {
             a.row(i).filter(|&(c, v)| c != i && v.abs() >= theta * mx).map(|(c, _)| c as u32).collect()
         })
         .collect();
-    let mut graph: Vec<Vec<u32>> = strong_rows.clone();
-    for (i, row) in strong_rows.iter().enumerate() {
-        for &j in row {
-            graph[j as usize].push(i as u32);
-        }
-    }
-    for g in graph.iter_mut() {
-        g.sort_unstable();
-        g.dedup();
-    }
     // aggregation, serial (deterministic)
     const FREE: u32 = u32::MAX;
     let mut agg = vec![FREE; n];
@@ -508,7 +500,9 @@ fn prolongator(a: &Csr, theta: f64) -> Result<Option<(Csr, Vec<f64>)>> {
     let p = Csr::from_rows(nc, prow);
     // smoother weights
     let dinv: Vec<f64> = diag.iter().map(|d| 1.0 / d).collect();
-    let omega_s = 4.0 / (3.0 * spectral_radius(a, &dinv));
+    // the smoother's damping from the filtered matrix's radius (one power iteration less; see
+    // the module doc for what it cost in products)
+    let omega_s = omega_p;
     let w: Vec<f64> = (0..n).map(|i| if a.row(i).all(|(c, v)| c == i || v == 0.0) { dinv[i] } else { omega_s * dinv[i] }).collect();
     Ok(Some((p, w)))
 }

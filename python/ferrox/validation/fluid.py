@@ -44,13 +44,14 @@ def dam_break_setup(a: float, n_per_a: int, width_particles: int, length_a: floa
     return fluid, walls, h
 
 
-def dam_break(n_per_a: int = 20, width_particles: int = 4, t_end: float = 3.0, a: float = 0.05715):
+def dam_break(n_per_a: int = 20, width_particles: int = 4, t_end: float = 3.0, a: float = 0.05715,
+              pressure_preconditioner: str = "amg"):
     """Front Z(T) vs Martin & Moyce up to T = ``t_end`` (the front reaches the far wall at
     Z = 4 near T = 3)."""
     g = 9.81
     fluid, walls, h = dam_break_setup(a, n_per_a, width_particles)
     sim = fx.FluidSimulation(fluid, walls, spacing=h, density=1000.0, viscosity=1e-3, dt="adaptive",
-                             cfl=0.2, dt_max=1e-3)
+                             cfl=0.2, dt_max=1e-3, pressure_preconditioner=pressure_preconditioner)
     scale = math.sqrt(2 * g / a)
     rows, t0, failure = [], time.perf_counter(), None
     T = 0.0
