@@ -74,7 +74,7 @@ def pcg(a, b, minv, tol=1e-8, maxit=5000):
     rz = r @ z
     nb = np.linalg.norm(b)
     for it in range(maxit):
-        q = a @ p
+        q = a(p) if callable(a) else a @ p
         al = rz / (p @ q)
         x += al * p
         r -= al * q

@@ -44,29 +44,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from magnetic_spectrum import COMP, circulant_inverse, kernel  # noqa: E402
+from magnetic_spectrum import COMP, circulant_inverse, kernel, pcg  # noqa: E402
 
-
-def pcg(a, b, minv, tol=1e-8, maxit=3000):
-    """CG iterations to a relative residual `tol` for the operator `a` (a function)."""
-    x = np.zeros_like(b)
-    r = b.copy()
-    z = minv(r)
-    p = z.copy()
-    rz = r @ z
-    nb = np.linalg.norm(b)
-    for it in range(maxit):
-        q = a(p)
-        al = rz / (p @ q)
-        x += al * p
-        r -= al * q
-        if np.linalg.norm(r) < tol * nb:
-            return it + 1
-        z = minv(r)
-        rz2 = r @ z
-        p = z + rz2 / rz * p
-        rz = rz2
-    return maxit
 
 
 def fft_operator(n, k, chi):
