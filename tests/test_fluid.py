@@ -199,6 +199,7 @@ def test_multigrid_pressure_preconditioner_gives_the_same_flow_in_fewer_products
         fluid, walls, h = dam_break_setup(0.05, 12, 6)
         sim = fx.FluidSimulation(fluid, walls, spacing=h, dt=2e-4, pressure_tolerance=1e-10, pressure_preconditioner=pc)
         sim.run(steps=5)
+        assert sim.last_report()["pressure_fallback"] is False  # the multigrid did the solve
         runs[pc] = (sim.positions.copy(), sim.timings()["pressure_iterations"])
     (xj, itj), (xa, ita) = runs["jacobi"], runs["amg"]
     assert np.abs(xa - xj).max() < 1e-9 * 0.1

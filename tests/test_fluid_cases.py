@@ -36,8 +36,11 @@ def test_dam_break_case_runs_and_writes_its_outputs(tmp_path):
 
 def test_tank_case_is_hydrostatic(tmp_path):
     out = tmp_path / "tank"
+    # the pressure solved to 1e-12 (the case's 1e-8 bounds the error only to ~1e-5 Pa here,
+    # where a solve may stop), so that what is checked is the discretization's exactness
     rc = main(["run", "hydrostatic_tank", "--out", str(out), "--set", "run.t_end=0.1", "--set", "geometry.depth=0.12",
-               "--set", "geometry.tank_length=0.06", "--set", "geometry.channel_width=0.06"])
+               "--set", "geometry.tank_length=0.06", "--set", "geometry.channel_width=0.06",
+               "--set", "run.pressure_tolerance=1e-12"])
     assert rc == 0
     s = np.genfromtxt(out / "series.csv", delimiter=",", names=True)
     # exact on a lattice (walls end at the fluid level): round-off of rho g H = 1177 Pa

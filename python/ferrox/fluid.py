@@ -279,9 +279,10 @@ class FluidSimulation:
     capillary limits, at most ``dt_max``); ``pressure_tolerance``: BiCGStab(2) relative
     residual; ``pressure_preconditioner``: ``"amg"`` (one smoothed-aggregation
     multigrid cycle per application, the hierarchy rebuilt each step; BiCGStab(2) products flat
-    in the resolution) or ``"jacobi"`` (the diagonal): the same pressure to the tolerance
-    (docs/benchmarks.md); ``density_correction``: relaxation beta of the one-sided number-density term in
-    the pressure source (0 turns it off); ``collision_distance`` (in spacings, 0 turns it off)
+    in the resolution; a step where it fails is solved with Jacobi and reports
+    ``pressure_fallback``) or ``"jacobi"`` (the diagonal): the same pressure to the tolerance
+    (docs/benchmarks.md); ``density_correction``: relaxation beta of the one-sided
+    number-density term in the pressure source (0 turns it off); ``collision_distance`` (in spacings, 0 turns it off)
     and ``collision_restitution``: the collision stabilizer, an inelastic collision between
     two fluid particles that still approach each other closer than that distance (see
     docs/theory.md; counted per step as ``collisions`` in :meth:`last_report`);

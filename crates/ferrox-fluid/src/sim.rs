@@ -69,7 +69,6 @@ pub const MAX_SURFACE_OFFSET_WEIGHT: f64 = 1.0;
 pub const FLUID: u8 = 0;
 pub const WALL: u8 = 1;
 
-
 /// The pressure solve's preconditioner: the diagonal (Jacobi), or (the default) one V-cycle of
 /// smoothed-aggregation multigrid per application ([`ferrox_core::amg`], its hierarchy rebuilt every
 /// step from that step's matrix, with the default [`AmgOptions`]).
@@ -224,6 +223,9 @@ pub struct StepReport {
     pub dt_limit: f64,
     pub pressure_iterations: usize,
     pub pressure_residual: f64,
+    /// True when the multigrid preconditioner failed (hierarchy or convergence) and this
+    /// step's pressure was solved with Jacobi instead.
+    pub pressure_fallback: bool,
     pub surface: usize,
     pub curvature_fallback: usize,
     pub active_walls: usize,
@@ -981,6 +983,7 @@ impl FluidSim {
                 {
                     Ok(r) => Ok(r),
                     Err(_) => {
+                        rep.pressure_fallback = true;
                         psol.copy_from_slice(&start);
                         bicgstab_l(&a, &b, &mut psol, &prm.pressure)
                     }

@@ -221,6 +221,7 @@ impl FluidSim {
         d.set_item("dt_limit", r.dt_limit)?;
         d.set_item("pressure_iterations", r.pressure_iterations)?;
         d.set_item("pressure_residual", r.pressure_residual)?;
+        d.set_item("pressure_fallback", r.pressure_fallback)?;
         d.set_item("surface", r.surface)?;
         d.set_item("curvature_fallback", r.curvature_fallback)?;
         d.set_item("active_walls", r.active_walls)?;
