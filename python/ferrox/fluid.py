@@ -277,11 +277,12 @@ class FluidSimulation:
     None); ``spacing``: the initial particle spacing h [m]; ``radius_factor``: influence
     radius R / h; ``dt``: a fixed step [s] or ``"adaptive"`` (CFL ``cfl``, viscous and
     capillary limits, at most ``dt_max``); ``pressure_tolerance``: BiCGStab(2) relative
-    residual; ``pressure_preconditioner``: ``"amg"`` (one smoothed-aggregation
-    multigrid cycle per application, the hierarchy rebuilt each step; BiCGStab(2) products flat
-    in the resolution; a step where it fails is solved with Jacobi and reports
-    ``pressure_fallback``) or ``"jacobi"`` (the diagonal): the same pressure to the tolerance
-    (docs/benchmarks.md); ``density_correction``: relaxation beta of the one-sided
+    residual; ``pressure_preconditioner``: ``"jacobi"`` (the diagonal, the default) or
+    ``"amg"`` (one smoothed-aggregation multigrid cycle per application, the hierarchy rebuilt
+    each step; BiCGStab(2) products flat in the resolution, faster where Jacobi needs more than
+    ~150 products per step, e.g. a 1e5-particle dam break, slower on thin layers such as the
+    dome; a step where it fails is solved with Jacobi and reports ``pressure_fallback``): the
+    same pressure to the tolerance (docs/benchmarks.md); ``density_correction``: relaxation beta of the one-sided
     number-density term in the pressure source (0 turns it off); ``collision_distance`` (in spacings, 0 turns it off)
     and ``collision_restitution``: the collision stabilizer, an inelastic collision between
     two fluid particles that still approach each other closer than that distance (see
@@ -298,7 +299,7 @@ class FluidSimulation:
                  viscosity: float = 1e-3, surface_tension: float = 0.0, gravity=(0.0, 0.0, -9.81),
                  velocities=None, radius_factor: float = 2.6, surface_threshold: float = 0.97,
                  dt="adaptive", cfl: float = 0.2, dt_max: float = 1e-3, pressure_tolerance: float = 1e-8,
-                 max_pressure_iterations: int = 20000, pressure_preconditioner: str = "amg",
+                 max_pressure_iterations: int = 20000, pressure_preconditioner: str = "jacobi",
                  density_correction: float = 0.05,
                  collision_distance: float = COLLISION_DISTANCE, collision_restitution: float = COLLISION_RESTITUTION,
                  bounds=None, periodic=(False, False, False), magnetics: FerrofluidMagnetics | None = None):

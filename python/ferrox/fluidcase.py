@@ -98,7 +98,7 @@ class FluidRunSpec(_Strict):
     output_every: float = Field(gt=0, description="output interval [s]")
     checkpoint_every: int = Field(200, ge=1, description="steps between checkpoints")
     pressure_tolerance: float = Field(1e-8, gt=0, lt=1)
-    pressure_preconditioner: Literal["jacobi", "amg"] = "amg"
+    pressure_preconditioner: Literal["jacobi", "amg"] = "jacobi"
 
 
 class FluidCase(_Strict):

@@ -69,13 +69,16 @@ pub const MAX_SURFACE_OFFSET_WEIGHT: f64 = 1.0;
 pub const FLUID: u8 = 0;
 pub const WALL: u8 = 1;
 
-/// The pressure solve's preconditioner: the diagonal (Jacobi), or (the default) one V-cycle of
-/// smoothed-aggregation multigrid per application ([`ferrox_core::amg`], its hierarchy rebuilt every
-/// step from that step's matrix, with the default [`AmgOptions`]).
+/// The pressure solve's preconditioner: the diagonal (Jacobi, the default), or one V-cycle of
+/// smoothed-aggregation multigrid per application ([`ferrox_core::amg`], its hierarchy rebuilt
+/// every step from that step's matrix, with the default [`AmgOptions`]). The hierarchy's setup
+/// costs about a hundred Jacobi products, so the multigrid pays where Jacobi needs more than
+/// ~150 per step (deep 3-D columns from ~1e5 particles: a dam break); on thin layers (the
+/// ferrofluid dome, ~36 per step) Jacobi is faster (docs/benchmarks.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PressurePreconditioner {
-    Jacobi,
     #[default]
+    Jacobi,
     Amg,
 }
 

@@ -21,7 +21,7 @@ impl FluidSim {
     /// domain for wall particles (rows of fluid particles are ignored); `dt` > 0 fixes the
     /// step, `dt` = 0 selects the adaptive step with (cfl, viscous, capillary, dt_max).
     #[new]
-    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, density_correction, bounds_lo, bounds_hi, periodic=(false, false, false), collision_distance=fl::COLLISION_DISTANCE, collision_restitution=fl::COLLISION_RESTITUTION, pressure_preconditioner="amg"))]
+    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, density_correction, bounds_lo, bounds_hi, periodic=(false, false, false), collision_distance=fl::COLLISION_DISTANCE, collision_restitution=fl::COLLISION_RESTITUTION, pressure_preconditioner="jacobi"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         positions: PyReadonlyArray2<f64>,
