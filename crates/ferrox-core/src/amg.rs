@@ -28,6 +28,9 @@ use crate::error::{FerroxError, Result};
 use crate::sparse::CsrMatrix;
 use rayon::prelude::*;
 
+/// The largest coarsest level factorized densely (8 B x n^2: 200 MB).
+pub const MAX_DENSE: usize = 5000;
+
 /// Options of the multigrid hierarchy.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AmgOptions {
@@ -52,8 +55,8 @@ impl AmgOptions {
         if !(self.strength >= 0.0 && self.strength < 1.0) {
             return Err(FerroxError::invalid("amg.strength", self.strength, "0 <= strength < 1"));
         }
-        if !(2..=20_000).contains(&self.max_coarse) {
-            return Err(FerroxError::invalid("amg.max_coarse", self.max_coarse, "2 <= max_coarse <= 20000"));
+        if !(2..=MAX_DENSE).contains(&self.max_coarse) {
+            return Err(FerroxError::invalid("amg.max_coarse", self.max_coarse, format!("2 <= max_coarse <= {MAX_DENSE}")));
         }
         if !(1..=40).contains(&self.max_levels) {
             return Err(FerroxError::invalid("amg.max_levels", self.max_levels, "1 <= max_levels <= 40"));
@@ -319,6 +322,14 @@ impl Amg {
             let next = r.mul(&ap);
             levels.push(Level { a: cur, p, r, w });
             cur = next;
+        }
+        if cur.rows > MAX_DENSE {
+            // coarsening stalled (no strong connections left, or the level limit): a dense
+            // factorization of this level would not fit; the caller falls back to Jacobi
+            return Err(FerroxError::Numerical {
+                context: "AMG setup".into(),
+                detail: format!("coarsening stopped at {} unknowns (a dense coarsest level takes at most {MAX_DENSE})", cur.rows),
+            });
         }
         let coarse = DenseLu::new(&cur)?;
         Ok(Amg { levels, coarse_a: cur, coarse, sweeps: opts.sweeps })
@@ -594,6 +605,16 @@ mod tests {
         let mut x = vec![0.0; a.n];
         amg.apply(&b, &mut x);
         assert!(residual(&a, &x, &b) < 1e-13);
+    }
+
+    #[test]
+    fn a_stalled_coarsening_is_refused_not_factorized() {
+        // a diagonal matrix has no strong connection to aggregate: the hierarchy stops at the
+        // fine level, too large for the dense coarsest solve, and says so
+        let n = MAX_DENSE + 1;
+        let a = CsrMatrix { n, row_ptr: (0..=n).collect(), col: (0..n as u32).collect(), val: vec![2.0; n] };
+        let e = Amg::new(&a, &AmgOptions::default()).err().expect("refused");
+        assert!(e.to_string().contains("coarsening stopped at 5001"), "{e}");
     }
 
     #[test]
