@@ -103,19 +103,13 @@ impl Csr {
         (self.row_ptr[i]..self.row_ptr[i + 1]).map(move |p| (self.col[p] as usize, self.val[p]))
     }
 
-    /// y = A x (rows in parallel, each summed in stored order).
+    /// y = A x (see [`crate::sparse::rows_matvec`]).
     fn matvec(&self, x: &[f64], y: &mut [f64]) {
-        y.par_iter_mut().enumerate().with_min_len(1024).for_each(|(i, yi)| {
-            let mut s = 0.0;
-            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
-                s += self.val[p] * x[self.col[p] as usize];
-            }
-            *yi = s;
-        });
+        crate::sparse::rows_matvec(&self.row_ptr, &self.col, &self.val, x, y);
     }
 
     fn diagonal(&self) -> Vec<f64> {
-        (0..self.rows).map(|i| self.row(i).filter(|&(c, _)| c == i).map(|(_, v)| v).sum()).collect()
+        crate::sparse::rows_diagonal(&self.row_ptr, &self.col, &self.val)
     }
 
     fn transpose(&self) -> Csr {

@@ -30,25 +30,34 @@ impl CsrMatrix {
     pub fn matvec(&self, x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), self.n);
         assert_eq!(y.len(), self.n);
-        y.par_chunks_mut(CHUNK).enumerate().for_each(|(c, ys)| {
-            let r0 = c * CHUNK;
-            for (k, yi) in ys.iter_mut().enumerate() {
-                let r = r0 + k;
-                let mut s = 0.0;
-                for p in self.row_ptr[r]..self.row_ptr[r + 1] {
-                    s += self.val[p] * x[self.col[p] as usize];
-                }
-                *yi = s;
-            }
-        });
+        rows_matvec(&self.row_ptr, &self.col, &self.val, x, y);
     }
     pub fn diagonal(&self) -> Vec<f64> {
-        (0..self.n)
-            .map(|r| {
-                (self.row_ptr[r]..self.row_ptr[r + 1]).filter(|&p| self.col[p] as usize == r).map(|p| self.val[p]).sum()
-            })
-            .collect()
+        rows_diagonal(&self.row_ptr, &self.col, &self.val)
     }
+}
+
+/// `y = A x` for CSR arrays of `y.len()` rows (square or not): rows in parallel, each summed in
+/// stored order, so the result does not depend on the thread count.
+pub(crate) fn rows_matvec(row_ptr: &[usize], col: &[u32], val: &[f64], x: &[f64], y: &mut [f64]) {
+    y.par_chunks_mut(CHUNK).enumerate().for_each(|(c, ys)| {
+        let r0 = c * CHUNK;
+        for (k, yi) in ys.iter_mut().enumerate() {
+            let r = r0 + k;
+            let mut s = 0.0;
+            for p in row_ptr[r]..row_ptr[r + 1] {
+                s += val[p] * x[col[p] as usize];
+            }
+            *yi = s;
+        }
+    });
+}
+
+/// The diagonal of CSR arrays (duplicates summed; 0 where a row has none).
+pub(crate) fn rows_diagonal(row_ptr: &[usize], col: &[u32], val: &[f64]) -> Vec<f64> {
+    (0..row_ptr.len() - 1)
+        .map(|r| (row_ptr[r]..row_ptr[r + 1]).filter(|&p| col[p] as usize == r).map(|p| val[p]).sum())
+        .collect()
 }
 
 /// Inner product with a fixed reduction order (chunk partial sums, then a serial sum), so

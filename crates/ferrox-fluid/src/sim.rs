@@ -978,19 +978,20 @@ impl FluidSim {
             // multigrid: a hierarchy that cannot be built (a singular coarsest level) or a
             // solve that does not converge with it falls back to Jacobi from the same start,
             // so the preconditioner never decides whether a step succeeds
-            let start = psol.clone();
             let solved = match prm.pressure_preconditioner {
                 PressurePreconditioner::Jacobi => bicgstab_l(&a, &b, &mut psol, &prm.pressure),
-                PressurePreconditioner::Amg => match Amg::new(&a, &AmgOptions::default())
-                    .and_then(|amg| bicgstab_l_with(&a, &b, &mut psol, &prm.pressure, &|v: &[f64], out: &mut [f64]| amg.apply(v, out)))
-                {
-                    Ok(r) => Ok(r),
-                    Err(_) => {
-                        rep.pressure_fallback = true;
-                        psol.copy_from_slice(&start);
-                        bicgstab_l(&a, &b, &mut psol, &prm.pressure)
+                PressurePreconditioner::Amg => {
+                    let start = psol.clone();
+                    let amg = Amg::new(&a, &AmgOptions::default());
+                    match amg.and_then(|amg| bicgstab_l_with(&a, &b, &mut psol, &prm.pressure, &|v: &[f64], out: &mut [f64]| amg.apply(v, out))) {
+                        Ok(r) => Ok(r),
+                        Err(_) => {
+                            rep.pressure_fallback = true;
+                            psol.copy_from_slice(&start);
+                            bicgstab_l(&a, &b, &mut psol, &prm.pressure)
+                        }
                     }
-                },
+                }
             };
             let r = solved.map_err(|e| match e {
                 FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged {
