@@ -865,30 +865,6 @@ impl Simulation {
     }
 }
 
-/// `fn $name(args) -> ret` calling the `#[inline(always)]` function `$inner` compiled for
-/// AVX2 where the CPU has it (chosen at run time), as it is otherwise. The arithmetic stays
-/// the same IEEE operations in the same order (Rust never fuses a multiply and an add by
-/// itself), so the results are identical with and without it; the gain is fewer
-/// instructions (three-operand forms, wider moves), measured at 14 % in the pair pass.
-macro_rules! with_best_simd {
-    (fn $name:ident($($arg:ident: $ty:ty),*) -> $ret:ty = $inner:path) => {
-        fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx2")]
-                fn avx2($($arg: $ty),*) -> $ret {
-                    $inner($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2, checked just above
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $inner($($arg),*)
-        }
-    };
-}
-
 /// What the kicks read of each particle besides its force and torque.
 #[derive(Clone, Copy)]
 struct KickData<'a> {
@@ -947,7 +923,7 @@ fn gather_chunk(inp: &GatherIn, c: GatherChunk) -> bool {
     check.is_finite()
 }
 
-with_best_simd!(fn gather_best(inp: &GatherIn, c: GatherChunk) -> bool = gather_chunk);
+ferrox_core::with_best_simd!(fn gather_best(inp: &GatherIn, c: GatherChunk) -> bool = gather_chunk);
 
 /// What the kick-drift reads.
 struct DriftIn<'a> {
@@ -1012,9 +988,9 @@ fn drift_chunk(inp: &DriftIn, c: DriftChunk) -> f64 {
     moved2
 }
 
-with_best_simd!(fn drift_best(inp: &DriftIn, c: DriftChunk) -> f64 = drift_chunk);
+ferrox_core::with_best_simd!(fn drift_best(inp: &DriftIn, c: DriftChunk) -> f64 = drift_chunk);
 
-with_best_simd!(fn pair_block(ctx: &PairPass, blk: Block) -> (Vec<Vec3>, bool) = PairPass::run);
+ferrox_core::with_best_simd!(fn pair_block(ctx: &PairPass, blk: Block) -> (Vec<Vec3>, bool) = PairPass::run);
 
 /// What the pair pass of one block reads (shared by all blocks).
 struct PairPass<'a> {

@@ -8,4 +8,4 @@ pub mod stencil;
 pub mod surface;
 
 pub use sim::{BodyForce, ForceContext, FluidParams, FluidSim, FluidState, PressurePreconditioner, StepReport, TimeStep, COLLISION_DISTANCE, COLLISION_RESTITUTION, FLUID, WALL};
-pub use stencil::{lattice_number_density, weight, StencilStats, Stencils};
+pub use stencil::{lattice_number_density, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};

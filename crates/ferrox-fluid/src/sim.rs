@@ -29,7 +29,7 @@
 //! Walls are fixed particles (several layers, so fluid near a wall has a full neighbourhood);
 //! their velocity is zero in every operator (no slip at the wall particles).
 
-use crate::stencil::{lattice_number_density, weight, StencilStats, Stencils};
+use crate::stencil::{lattice_number_density, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
 use crate::surface;
 use ferrox_core::amg::{Amg, AmgOptions};
 use ferrox_core::sparse::{bicgstab_l, bicgstab_l_with, BicgstabOptions, CsrMatrix};
@@ -318,6 +318,10 @@ pub struct FluidSim {
     /// Accumulated time split [s]: stencils, surface, assembly, solve, update.
     pub totals: [f64; 5],
     pub total_pressure_iterations: u64,
+    /// Neighbour candidates kept between steps (a cache: the stencils do not depend on it).
+    pub neighbours: NeighbourCache,
+    /// The last step's stencils, whose arrays the next step refills.
+    stencil_buffers: Stencils,
 }
 
 impl FluidSim {
@@ -380,6 +384,8 @@ impl FluidSim {
             last: StepReport::default(),
             totals: [0.0; 5],
             total_pressure_iterations: 0,
+            neighbours: NeighbourCache::new(NEIGHBOUR_SKIN),
+            stencil_buffers: Stencils::default(),
         })
     }
 
@@ -529,7 +535,8 @@ impl FluidSim {
         let t0 = Instant::now();
         let fluid: Vec<bool> = self.kind.iter().map(|&k| k == FLUID).collect();
         let needs: Vec<bool> = (0..n).map(|i| fluid[i] && i < n_real).collect();
-        let (st, sstats) = Stencils::build(&self.x, &needs, prm.radius(), prm.spacing);
+        let mut st = std::mem::take(&mut self.stencil_buffers);
+        let sstats = st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
         rep.stencil = sstats;
         let t1 = Instant::now();
         let mut info = surface::detect(&self.x, &fluid, &st, self.n0, prm.surface_threshold, prm.spacing);
@@ -1191,6 +1198,7 @@ impl FluidSim {
         }
         self.total_pressure_iterations += rep.pressure_iterations as u64;
         self.last = rep;
+        self.stencil_buffers = st;
         Ok(())
     }
 

@@ -90,6 +90,108 @@ pub struct Stencils {
     pub mps_laplacian: Vec<bool>,
 }
 
+/// The skin of the fluid's neighbour candidates, as a fraction of the influence radius: the
+/// candidates are searched within (1 + skin) R and serve until a particle has moved skin R / 2.
+/// At 0.1 a step filters 1.33x its neighbours; the dome (speeds of cm/s, dt 2e-5 s) searches
+/// every few tens of steps, a fast surge (CFL-limited steps) every step or two.
+pub const NEIGHBOUR_SKIN: f64 = 0.1;
+
+/// Neighbour candidates kept from step to step (a Verlet list, Verlet, Phys. Rev. 159, 1967):
+/// for each particle that needs a list, every particle closer than (1 + skin) R when they were
+/// searched. While no particle has moved more than skin R / 2 since, every pair now closer than
+/// R is among them, so a step filters the candidates by distance instead of searching a grid.
+/// The candidates are listed by index, so the filtered lists do not depend on when the search
+/// ran: a run resumed from a checkpoint (with an empty cache) continues bit for bit.
+#[derive(Debug, Clone, Default)]
+pub struct NeighbourCache {
+    skin: f64,
+    radius: f64,
+    x0: Vec<Vec3>,
+    needs: Vec<bool>,
+    ptr: Vec<usize>,
+    cand: Vec<u32>,
+    /// Searches and reuses so far.
+    pub searches: u64,
+    pub reuses: u64,
+}
+
+impl NeighbourCache {
+    /// An empty cache whose searches add `skin` (a fraction of the radius, >= 0).
+    pub fn new(skin: f64) -> NeighbourCache {
+        assert!(skin >= 0.0 && skin.is_finite());
+        NeighbourCache { skin, ..Default::default() }
+    }
+
+    /// Whether the candidates hold every pair within `radius` of `x` for the particles of
+    /// `needs` and those within their reach.
+    fn covers(&self, x: &[Vec3], needs: &[bool], radius: f64) -> bool {
+        if self.x0.len() != x.len() || self.radius != radius || self.needs != needs {
+            return false;
+        }
+        let lim = 0.5 * self.skin * radius;
+        let lim2 = lim * lim;
+        x.par_iter().zip(&self.x0).with_min_len(4096).all(|(a, b)| {
+            let d = sub(*a, *b);
+            dot(d, d) <= lim2
+        })
+    }
+
+    fn search(&mut self, x: &[Vec3], needs: &[bool], radius: f64) {
+        let n = x.len();
+        let rs = radius * (1.0 + self.skin);
+        let r2 = rs * rs;
+        // cells of half the search radius, the positions copied in cell order so that a scan
+        // streams memory instead of jumping through x
+        let cells = CellList::build_with_cell(x, 0.5 * rs);
+        let xs: Vec<Vec3> = cells.order.iter().map(|&j| x[j as usize]).collect();
+        let find = |i: usize| {
+            let mut v: Vec<u32> = Vec::with_capacity(192);
+            let p = x[i];
+            cells.for_each_slot_range(p, rs, |rng| {
+                for (q, &j) in xs[rng.clone()].iter().zip(&cells.order[rng]) {
+                    let d = sub(*q, p);
+                    if dot(d, d) < r2 && j as usize != i {
+                        v.push(j);
+                    }
+                }
+            });
+            v.sort_unstable();
+            v
+        };
+        let mut lists: Vec<Vec<u32>> = (0..n).into_par_iter().with_min_len(256).map(|i| if needs[i] { find(i) } else { Vec::new() }).collect();
+        let mut reached = vec![false; n];
+        for (i, l) in lists.iter().enumerate() {
+            if needs[i] {
+                for &j in l {
+                    reached[j as usize] = true;
+                }
+            }
+        }
+        lists.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, l)| {
+            if !needs[i] && reached[i] {
+                *l = find(i);
+            }
+        });
+        self.ptr.clear();
+        self.ptr.reserve(n + 1);
+        self.ptr.push(0);
+        for l in &lists {
+            self.ptr.push(self.ptr.last().unwrap() + l.len());
+        }
+        self.cand.clear();
+        self.cand.reserve(*self.ptr.last().unwrap());
+        for l in &lists {
+            self.cand.extend_from_slice(l);
+        }
+        self.x0.clear();
+        self.x0.extend_from_slice(x);
+        self.needs.clear();
+        self.needs.extend_from_slice(needs);
+        self.radius = radius;
+        self.searches += 1;
+    }
+}
+
 #[derive(Debug, Clone, Copy, Default)]
 pub struct StencilStats {
     pub quadratic: usize,
@@ -151,6 +253,8 @@ fn chol_solve<const N: usize>(l: &[[f64; N]; N], m: usize, b: &mut [f64; N]) {
     }
 }
 
+ferrox_core::with_best_simd!(fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]) -> u8 = fit_one_inner);
+
 /// Computes the coefficients for one particle from relative positions `rel` (already divided
 /// by R) and weights `w`. Writes into `grad` / `lap` (length = rel.len()) and returns the order.
 ///
@@ -162,22 +266,43 @@ fn chol_solve<const N: usize>(l: &[[f64; N]; N], m: usize, b: &mut [f64; N]) {
 /// ordinary data point of weight 1 the pressure matrix is far from diagonally dominant and
 /// BiCGStab(2) needed 400-700 products per step and the run blew up at T = 0.9; pinned, 60-70
 /// products and a stable run.
-fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]) -> u8 {
-    let mut a = [[0.0f64; 9]; 9];
+#[inline(always)]
+fn fit_one_inner(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]) -> u8 {
+    // The normal matrix's lower triangle, a[i][j] += (w_k p_i) p_j neighbour by neighbour,
+    // with the rows padded to whole vectors (rows 0-3 to 4 entries, 4-7 to 8, row 8 to 12)
+    // so that the compiler updates each row with vector arithmetic (the fit 2.5x faster than
+    // with a loop over j <= i, measured at 125 neighbours on one thread); the entries j <= i are the same sums in the same
+    // order, the padding above the diagonal is never read.
+    let mut a = [[0.0f64; 12]; 9];
     for (r, &wk) in rel.iter().zip(w) {
-        let p = basis(*r);
-        for i in 0..9 {
+        let b9 = basis(*r);
+        let mut p = [0.0f64; 12];
+        p[..9].copy_from_slice(&b9[..9]);
+        for i in 0..4 {
             let wi = wk * p[i];
-            for j in 0..=i {
+            for j in 0..4 {
                 a[i][j] += wi * p[j];
             }
         }
-    }
-    for i in 0..9 {
-        for j in i + 1..9 {
-            a[i][j] = a[j][i];
+        for i in 4..8 {
+            let wi = wk * p[i];
+            for j in 0..8 {
+                a[i][j] += wi * p[j];
+            }
+        }
+        let wi = wk * p[8];
+        for j in 0..12 {
+            a[8][j] += wi * p[j];
         }
     }
+    let mut a9 = [[0.0f64; 9]; 9];
+    for i in 0..9 {
+        for j in 0..=i {
+            a9[i][j] = a[i][j];
+            a9[j][i] = a[i][j];
+        }
+    }
+    let a = a9;
     let mut l = a;
     if rel.len() >= MIN_QUADRATIC_NEIGHBOURS && cholesky(&mut l, 9) {
         // y_k = A^-1 e_k for x, y, z; y_L = A^-1 * 2 (e_xx + e_yy + e_zz)
@@ -190,14 +315,23 @@ fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]) -> u
         ys[3][4] = 2.0;
         ys[3][5] = 2.0;
         chol_solve(&l, 9, &mut ys[3]);
+        // c_q = w_k sum_i p_i y_q,i for the four q at once (one vector of four per term i)
+        let mut yt = [[0.0f64; 4]; 9];
+        for (q, y) in ys.iter().enumerate() {
+            for i in 0..9 {
+                yt[i][q] = y[i];
+            }
+        }
         for (k, (r, &wk)) in rel.iter().zip(w).enumerate() {
             let p = basis(*r);
-            let mut c = [0.0; 4];
-            for (ci, y) in c.iter_mut().zip(&ys) {
-                *ci = wk * p[..9].iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
+            let mut c = [0.0f64; 4];
+            for i in 0..9 {
+                for q in 0..4 {
+                    c[q] += p[i] * yt[i][q];
+                }
             }
-            grad[k] = [c[0], c[1], c[2]];
-            lap[k] = c[3];
+            grad[k] = [wk * c[0], wk * c[1], wk * c[2]];
+            lap[k] = wk * c[3];
         }
         return 2;
     }
@@ -226,58 +360,102 @@ fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]) -> u
     0
 }
 
+/// Splits `v` into its rows `ptr[i]..ptr[i + 1]`, to fill them in parallel.
+fn rows_mut<'a, T>(mut v: &'a mut [T], ptr: &[usize]) -> Vec<&'a mut [T]> {
+    let mut out = Vec::with_capacity(ptr.len().saturating_sub(1));
+    for r in ptr.windows(2) {
+        let (a, b) = std::mem::take(&mut v).split_at_mut(r[1] - r[0]);
+        out.push(a);
+        v = b;
+    }
+    out
+}
+
 impl Stencils {
     /// Builds neighbour lists for all `x` and operator coefficients for those with
-    /// `needs[i]`. Deterministic: neighbours are listed in cell-list order.
+    /// `needs[i]`. Deterministic: each particle's neighbours are listed by index.
     pub fn build(x: &[Vec3], needs: &[bool], radius: f64, spacing: f64) -> (Stencils, StencilStats) {
+        let mut st = Stencils::default();
+        let stats = st.rebuild(x, needs, radius, spacing, &mut NeighbourCache::new(0.0));
+        (st, stats)
+    }
+
+    /// [`Stencils::build`] in place, with the neighbour candidates of `cache` (searched again
+    /// only when a particle has moved more than half its skin since the last search). The
+    /// result is that of [`Stencils::build`] bit for bit, whatever the cache held; the
+    /// arrays keep their allocations from the last build (at the 0.5 mm dome they are
+    /// ~1.3 GB, and touching fresh pages every step cost more than filling them).
+    pub fn rebuild(&mut self, x: &[Vec3], needs: &[bool], radius: f64, spacing: f64, cache: &mut NeighbourCache) -> StencilStats {
         let n = x.len();
-        let cells = CellList::build(x, radius);
+        assert_eq!(needs.len(), n);
+        if cache.covers(x, needs, radius) {
+            cache.reuses += 1;
+        } else {
+            cache.search(x, needs, radius);
+        }
         let r2 = radius * radius;
-        let find = |i: usize| {
-            let mut v = Vec::with_capacity(96);
-            cells.for_each_candidate(x[i], |j| {
-                if j != i {
-                    let d = sub(x[j], x[i]);
-                    let q2 = dot(d, d);
-                    if q2 < r2 {
-                        v.push((j as u32, weight(q2.sqrt() / radius)));
-                    }
-                }
-            });
-            v
+        let (cptr, cand) = (&cache.ptr, &cache.cand);
+        let cands = |i: usize| cand[cptr[i]..cptr[i + 1]].iter().map(|&j| j as usize);
+        let close = |i: usize, j: usize| {
+            let d = sub(x[j], x[i]);
+            dot(d, d) < r2
         };
         // lists for the particles with stencils, then for those within their reach (walls
-        // next to fluid); the rest (walls far from any fluid) get none
-        let mut lists: Vec<Vec<(u32, f64)>> =
-            (0..n).into_par_iter().with_min_len(256).map(|i| if needs[i] { find(i) } else { Vec::new() }).collect();
-        let mut reached = vec![false; n];
-        for (i, l) in lists.iter().enumerate() {
-            if needs[i] {
-                for &(j, _) in l {
-                    reached[j as usize] = true;
+        // next to fluid); the rest (walls far from any fluid) get none. First the lengths
+        // (and the reached set), then the lists themselves.
+        let reached: Vec<std::sync::atomic::AtomicBool> = (0..n).map(|_| std::sync::atomic::AtomicBool::new(false)).collect();
+        let mut count: Vec<usize> = (0..n)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                if !needs[i] {
+                    return 0;
                 }
-            }
-        }
-        lists.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, l)| {
-            if !needs[i] && reached[i] {
-                *l = find(i);
+                let mut m = 0;
+                for j in cands(i) {
+                    if close(i, j) {
+                        m += 1;
+                        reached[j].store(true, std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+                m
+            })
+            .collect();
+        count.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, c)| {
+            if !needs[i] && reached[i].load(std::sync::atomic::Ordering::Relaxed) {
+                *c = cands(i).filter(|&j| close(i, j)).count();
             }
         });
-        let mut ptr = Vec::with_capacity(n + 1);
+        drop(reached);
+        let ptr = &mut self.ptr;
+        ptr.clear();
+        ptr.reserve(n + 1);
         ptr.push(0usize);
-        for l in &lists {
-            ptr.push(ptr.last().unwrap() + l.len());
+        for c in &count {
+            ptr.push(ptr.last().unwrap() + c);
         }
         let ne = *ptr.last().unwrap();
-        let mut nbr = Vec::with_capacity(ne);
-        let mut w = Vec::with_capacity(ne);
-        for l in &lists {
-            for &(j, wj) in l {
-                nbr.push(j);
-                w.push(wj);
+        // (stale entries are overwritten below, so only a longer array is extended)
+        self.nbr.resize(ne, 0);
+        self.nbr.truncate(ne);
+        self.w.resize(ne, 0.0);
+        self.w.truncate(ne);
+        rows_mut(&mut self.nbr, ptr).into_par_iter().zip(rows_mut(&mut self.w, ptr)).enumerate().with_min_len(256).for_each(|(i, (nr, wr))| {
+            if nr.is_empty() {
+                return;
             }
-        }
-        drop(lists);
+            let mut m = 0;
+            for j in cands(i) {
+                let d = sub(x[j], x[i]);
+                let q2 = dot(d, d);
+                if q2 < r2 {
+                    nr[m] = j as u32;
+                    wr[m] = weight(q2.sqrt() / radius);
+                    m += 1;
+                }
+            }
+        });
+        let (ptr, nbr, w) = (&self.ptr, &self.nbr, &self.w);
         // MPS Laplacian factor 2 d / (lambda n0) in units of 1 / R^2, lambda and n0 of the
         // cubic lattice of the given spacing
         let mps_factor = {
@@ -297,74 +475,69 @@ impl Stencils {
             }
             2.0 * 3.0 / ((l2 / n0) * n0)
         };
-        let mut grad = vec![[0.0; 3]; ne];
-        let mut lap = vec![0.0; ne];
-        let mut order = vec![0u8; n];
-        // split the coefficient arrays by particle so rows fill in parallel
-        {
-            let mut gslices: Vec<&mut [[f64; 3]]> = Vec::with_capacity(n);
-            let mut lslices: Vec<&mut [f64]> = Vec::with_capacity(n);
-            let (mut grest, mut lrest) = (&mut grad[..], &mut lap[..]);
-            for i in 0..n {
-                let len = ptr[i + 1] - ptr[i];
-                let (g, gr) = std::mem::take(&mut grest).split_at_mut(len);
-                let (l, lr) = std::mem::take(&mut lrest).split_at_mut(len);
-                gslices.push(g);
-                lslices.push(l);
-                grest = gr;
-                lrest = lr;
-            }
-            gslices.into_par_iter().zip(lslices).zip(order.par_iter_mut()).enumerate().with_min_len(64).for_each(
-                |(i, ((g, l), o))| {
-                    if !needs[i] {
-                        return;
-                    }
-                    let rng = ptr[i]..ptr[i + 1];
-                    let rel: Vec<Vec3> = nbr[rng.clone()].iter().map(|&j| {
-                        let d = sub(x[j as usize], x[i]);
-                        [d[0] / radius, d[1] / radius, d[2] / radius]
-                    }).collect();
-                    *o = fit_one(&rel, &w[rng.clone()], g, l);
-                    if *o == 2 {
-                        // the centre coefficient is -sum(l): it must be negative and dominant
-                        let centre: f64 = l.iter().sum::<f64>();
-                        let off: f64 = l.iter().map(|c| c.abs()).sum();
-                        if !(centre >= MIN_LAPLACIAN_DOMINANCE * off) {
-                            // coefficients are per R^2 here (scaled below)
-                            let c = mps_factor;
-                            for (lk, &wk) in l.iter_mut().zip(&w[rng]) {
-                                *lk = c * wk;
-                            }
-                            *o = 3;
+        self.grad.resize(ne, [0.0; 3]);
+        self.grad.truncate(ne);
+        self.lap.resize(ne, 0.0);
+        self.lap.truncate(ne);
+        self.order.clear();
+        self.order.resize(n, 0);
+        rows_mut(&mut self.grad, ptr).into_par_iter().zip(rows_mut(&mut self.lap, ptr)).zip(self.order.par_iter_mut()).enumerate().with_min_len(64).for_each_init(
+            Vec::new,
+            |rel: &mut Vec<Vec3>, (i, ((g, l), o))| {
+                if !needs[i] {
+                    g.iter_mut().for_each(|v| *v = [0.0; 3]);
+                    l.iter_mut().for_each(|v| *v = 0.0);
+                    return;
+                }
+                let rng = ptr[i]..ptr[i + 1];
+                rel.clear();
+                rel.extend(nbr[rng.clone()].iter().map(|&j| {
+                    let d = sub(x[j as usize], x[i]);
+                    [d[0] / radius, d[1] / radius, d[2] / radius]
+                }));
+                *o = fit_one(rel, &w[rng.clone()], g, l);
+                if *o == 2 {
+                    // the centre coefficient is -sum(l): it must be negative and dominant
+                    let centre: f64 = l.iter().sum::<f64>();
+                    let off: f64 = l.iter().map(|c| c.abs()).sum();
+                    if !(centre >= MIN_LAPLACIAN_DOMINANCE * off) {
+                        // coefficients are per R^2 here (scaled below)
+                        let c = mps_factor;
+                        for (lk, &wk) in l.iter_mut().zip(&w[rng]) {
+                            *lk = c * wk;
                         }
+                        *o = 3;
                     }
-                    let s1 = 1.0 / radius;
-                    let s2 = s1 * s1;
-                    for gk in g.iter_mut() {
-                        gk[0] *= s1;
-                        gk[1] *= s1;
-                        gk[2] *= s1;
-                    }
-                    for lk in l.iter_mut() {
-                        *lk *= s2;
-                    }
-                },
-            );
-        }
-        let mps_laplacian: Vec<bool> = order.iter().map(|&o| o == 3).collect();
+                }
+                let s1 = 1.0 / radius;
+                let s2 = s1 * s1;
+                for gk in g.iter_mut() {
+                    gk[0] *= s1;
+                    gk[1] *= s1;
+                    gk[2] *= s1;
+                }
+                for lk in l.iter_mut() {
+                    *lk *= s2;
+                }
+            },
+        );
+        let order = &mut self.order;
+        self.mps_laplacian.clear();
+        self.mps_laplacian.extend(order.iter().map(|&o| o == 3));
         for o in order.iter_mut() {
             if *o == 3 {
                 *o = 2;
             }
         }
+        self.radius = radius;
         let mut st = StencilStats::default();
-        st.laplacian_fallback = mps_laplacian.iter().filter(|&&b| b).count();
+        st.laplacian_fallback = self.mps_laplacian.iter().filter(|&&b| b).count();
         let mut nstencil = 0usize;
         for i in 0..n {
             if needs[i] {
                 nstencil += 1;
-                st.mean_neighbours += (ptr[i + 1] - ptr[i]) as f64;
-                match order[i] {
+                st.mean_neighbours += (self.ptr[i + 1] - self.ptr[i]) as f64;
+                match self.order[i] {
                     2 => st.quadratic += 1,
                     1 => st.linear_fallback += 1,
                     _ => st.no_derivatives += 1,
@@ -374,7 +547,7 @@ impl Stencils {
         if nstencil > 0 {
             st.mean_neighbours /= nstencil as f64;
         }
-        (Stencils { radius, ptr, nbr, w, grad, lap, order, mps_laplacian }, st)
+        st
     }
 
     #[inline]
@@ -617,5 +790,54 @@ mod tests {
         let needs: Vec<bool> = (0..x.len()).map(|i| i == centre).collect();
         let (st, _) = Stencils::build(&x, &needs, 2.6, 1.0);
         assert!((st.number_density(centre) - lattice_number_density(h, 2.6)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn cached_candidates_give_the_fresh_stencils_bit_for_bit() {
+        // a jittered cloud whose particles drift a little each step (and once jump farther
+        // than half the skin), rebuilt in place: the stencils equal a fresh build's to the last bit,
+        // and the cache is searched again only when a particle passed half its skin
+        let h = 1e-3;
+        let r = 2.6 * h;
+        let mut x = cloud(9, h, 0.5, 3);
+        let needs: Vec<bool> = (0..x.len()).map(|i| i % 5 != 0).collect();
+        let mut cache = NeighbourCache::new(NEIGHBOUR_SKIN);
+        let mut a = Stencils::default();
+        let mut s = 99u64;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+        };
+        for step in 0..12 {
+            let amp = if step == 7 { 0.3 * r } else { 0.02 * r };
+            for p in x.iter_mut() {
+                for c in p.iter_mut() {
+                    *c += amp * rnd();
+                }
+            }
+            let sa = a.rebuild(&x, &needs, r, h, &mut cache);
+            let (b, sb) = Stencils::build(&x, &needs, r, h);
+            assert_eq!(a.ptr, b.ptr);
+            assert_eq!(a.nbr, b.nbr);
+            assert!(a.w.iter().zip(&b.w).all(|(p, q)| p.to_bits() == q.to_bits()));
+            assert!(a.lap.iter().zip(&b.lap).all(|(p, q)| p.to_bits() == q.to_bits()));
+            assert!(a.grad.iter().zip(&b.grad).all(|(p, q)| (0..3).all(|c| p[c].to_bits() == q[c].to_bits())));
+            assert_eq!(a.order, b.order);
+            assert_eq!((sa.quadratic, sa.linear_fallback), (sb.quadratic, sb.linear_fallback));
+            // each list sorted by index
+            for i in 0..x.len() {
+                assert!(a.nbr[a.range(i)].windows(2).all(|w| w[0] < w[1]));
+            }
+        }
+        // drifts of up to 0.01 R per coordinate and step against a half skin of 0.05 R: 3
+        // searches (the first, one after a few steps' drift, the jump at step 7) and 9 reuses
+        assert!(cache.searches == 3 && cache.reuses == 9, "{} searches, {} reuses", cache.searches, cache.reuses);
+        // fewer particles with stencils: the arrays shrink in place to the fresh build's
+        let fewer: Vec<bool> = (0..x.len()).map(|i| i % 3 == 0).collect();
+        a.rebuild(&x, &fewer, r, h, &mut cache);
+        let (b, _) = Stencils::build(&x, &fewer, r, h);
+        assert_eq!((&a.ptr, &a.nbr, &a.order, &a.mps_laplacian), (&b.ptr, &b.nbr, &b.order, &b.mps_laplacian));
+        assert!(a.lap.len() == b.lap.len() && a.lap.iter().zip(&b.lap).all(|(p, q)| p.to_bits() == q.to_bits()));
+        assert!(a.grad.len() == b.grad.len() && a.grad.iter().zip(&b.grad).all(|(p, q)| (0..3).all(|c| p[c].to_bits() == q[c].to_bits())));
     }
 }
