@@ -246,6 +246,10 @@ impl FluidSim {
         d.set_item("run", self.run_seconds)?;
         d.set_item("pressure_iterations", self.sim.total_pressure_iterations)?;
         d.set_item("steps", self.sim.step)?;
+        // the neighbour candidates: searched anew, or reused (a step with no particle moved
+        // half the skin since the last search)
+        d.set_item("neighbour_searches", self.sim.neighbours.searches)?;
+        d.set_item("neighbour_reuses", self.sim.neighbours.reuses)?;
         Ok(d)
     }
 
