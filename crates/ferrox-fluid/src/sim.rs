@@ -29,7 +29,7 @@
 //! Walls are fixed particles (several layers, so fluid near a wall has a full neighbourhood);
 //! their velocity is zero in every operator (no slip at the wall particles).
 
-use crate::stencil::{lattice_number_density, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
+use crate::stencil::{lattice_number_density, rows_mut, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
 use crate::surface;
 use ferrox_core::amg::{Amg, AmgOptions};
 use ferrox_core::sparse::{bicgstab_l, bicgstab_l_with, BicgstabOptions, CsrMatrix};
@@ -926,6 +926,18 @@ impl FluidSim {
                 .par_iter()
                 .with_min_len(128)
                 .map(|&k| {
+                    // a row with no wall to eliminate (most of the interior) is its own entries
+                    // sorted by column: the accumulator's result, without it (0.0 + v is what
+                    // the accumulator holds; a repeated column, from periodic ghosts, goes
+                    // through the accumulator)
+                    let (row, r) = &rows[k];
+                    if row.iter().all(|&(c, _)| !is_wall[c as usize]) {
+                        let mut out: Vec<(u32, f64)> = row.iter().map(|&(c, v)| (ridx[c as usize], 0.0 + v)).collect();
+                        out.sort_unstable_by_key(|e| e.0);
+                        if out.windows(2).all(|w| w[0].0 < w[1].0) {
+                            return (out, *r);
+                        }
+                    }
                     // a dense accumulator over the reduced unknowns per thread (kept between
                     // steps, zero between rows) and the columns touched, sorted before use:
                     // the result does not depend on which thread builds the row
@@ -1268,16 +1280,22 @@ impl FluidSim {
 /// Rows (entries, right-hand side) as a CSR matrix and a right-hand side vector.
 fn csr(rows: Vec<(Vec<(u32, f64)>, f64)>) -> (CsrMatrix, Vec<f64>) {
     let m = rows.len();
-    let mut a = CsrMatrix { n: m, row_ptr: Vec::with_capacity(m + 1), col: Vec::new(), val: Vec::new() };
-    a.row_ptr.push(0);
-    let mut b = Vec::with_capacity(m);
-    for (row, r) in rows {
-        for (c, v) in row {
-            a.col.push(c);
-            a.val.push(v);
-        }
-        a.row_ptr.push(a.col.len());
-        b.push(r);
+    let mut row_ptr = Vec::with_capacity(m + 1);
+    row_ptr.push(0usize);
+    for (row, _) in &rows {
+        row_ptr.push(row_ptr.last().unwrap() + row.len());
     }
-    (a, b)
+    let nnz = *row_ptr.last().unwrap();
+    // sized once and filled by rows in parallel (it was a sequential loop of pushes into
+    // growing arrays, 25M entries at the 0.5 mm dome)
+    let mut col = vec![0u32; nnz];
+    let mut val = vec![0.0f64; nnz];
+    rows_mut(&mut col, &row_ptr).into_par_iter().zip(rows_mut(&mut val, &row_ptr)).zip(&rows).with_min_len(256).for_each(|((c, v), (row, _))| {
+        for ((ck, vk), &(cj, vj)) in c.iter_mut().zip(v.iter_mut()).zip(row) {
+            *ck = cj;
+            *vk = vj;
+        }
+    });
+    let b = rows.iter().map(|(_, r)| *r).collect();
+    (CsrMatrix { n: m, row_ptr, col, val }, b)
 }
