@@ -433,7 +433,9 @@ class FluidSimulation:
         return self._sim.last_report()
 
     def timings(self) -> dict:
-        """Accumulated seconds per phase (stencils, surface, assembly, pressure_solve, update)."""
+        """Accumulated seconds per phase (stencils, surface, assembly, pressure_solve, update,
+        run), and counts: pressure_iterations, steps, neighbour_searches and neighbour_reuses
+        (steps whose neighbour candidates were searched anew / kept from an earlier step)."""
         return self._sim.timings()
 
     @property

@@ -1,6 +1,8 @@
-//! Cell-list neighbour search: points binned into cubic cells of side >= the search radius,
-//! so that every pair closer than the radius lies in the same or an adjacent cell (27 cells).
-//! Used by DEM contact detection and by the meshfree fluid's stencils. Built by a counting
+//! Cell-list neighbour search: points binned into cubic cells. With cells of side >= the
+//! search radius every pair closer than the radius lies in the same or an adjacent cell (27
+//! cells, [`CellList::for_each_candidate`], DEM contact detection); with smaller cells
+//! [`CellList::for_each_slot_range`] scans the rows of cells that reach the ball (the meshfree
+//! fluid's neighbour search, cells of half the radius). Built by a counting
 //! sort, so the order of the points inside a cell (and every result built from it) is
 //! deterministic.
 

@@ -138,7 +138,9 @@ impl NeighbourCache {
 
     fn search(&mut self, x: &[Vec3], needs: &[bool], radius: f64) {
         let n = x.len();
-        let rs = radius * (1.0 + self.skin);
+        // (a hair wider than (1 + skin) R: the reuse test and this one are both rounded, and
+        // a pair exactly at the limit must not drop out; the filter decides anyway)
+        let rs = radius * (1.0 + self.skin) * (1.0 + 1e-12);
         let r2 = rs * rs;
         // cells of half the search radius, the positions copied in cell order so that a scan
         // streams memory instead of jumping through x
@@ -381,7 +383,8 @@ impl Stencils {
     }
 
     /// [`Stencils::build`] in place, with the neighbour candidates of `cache` (searched again
-    /// only when a particle has moved more than half its skin since the last search). The
+    /// when a particle has moved more than half its skin since the last search, or the number
+    /// of particles, `needs` or the radius changed). The
     /// result is that of [`Stencils::build`] bit for bit, whatever the cache held; the
     /// arrays keep their allocations from the last build (at the 0.5 mm dome they are
     /// ~1.3 GB, and touching fresh pages every step cost more than filling them).
