@@ -8,6 +8,7 @@ pub mod elements;
 pub mod fft;
 pub mod grouping;
 pub mod kernels;
+pub mod partial;
 pub mod pfft;
 pub mod smooth_grouping;
 pub mod sources;
@@ -15,5 +16,6 @@ pub mod system;
 
 pub use elements::{Body, Elements, Lattice, Shape};
 pub use sources::{BoxConductor, CuboidMagnet, Source, SphereMagnet, MU0};
+pub use partial::PartialOptions;
 pub use pfft::PfftOptions;
 pub use system::{Krylov, LatticePreconditioner, MagneticSystem, Method, Solution, SolveOptions, SolveReport, Wrench};

@@ -10,6 +10,7 @@
 use crate::elements::{Elements, Shape};
 use crate::kernels::{cuboid, sym3_contract};
 use crate::pfft::{PfftOptions, PrecorrectedFft};
+use crate::partial::{PartialCellFft, PartialOptions};
 use crate::sources::{Source, MU0};
 use ferrox_core::error::{FerroxError, Result};
 use ferrox_core::krylov::{gmres, GmresOptions, LinearOperator, Preconditioner};
@@ -48,6 +49,10 @@ pub struct SolveOptions {
     pub gmres: GmresOptions,
     /// Accuracy of the precorrected FFT used for off-lattice bodies by `Fft`.
     pub pfft: PfftOptions,
+    /// Accuracy of the partial-cell product `Fft` uses for a body of boxes inside the cells
+    /// of a lattice body (grouping's partly filled voxels, [`crate::partial`]); `None`:
+    /// dense blocks for those pairs (exact, slower).
+    pub partial: Option<PartialOptions>,
     /// The iterative solver of `Fft`.
     pub krylov: Krylov,
     /// The preconditioner of CG on lattice bodies.
@@ -85,7 +90,7 @@ pub enum Krylov {
 
 impl Default for SolveOptions {
     fn default() -> Self {
-        SolveOptions { method: Method::Auto, gmres: GmresOptions { tolerance: 1e-10, restart: 40, max_iterations: 3000 }, pfft: PfftOptions::default(), krylov: Krylov::Auto, lattice_preconditioner: LatticePreconditioner::Auto }
+        SolveOptions { method: Method::Auto, gmres: GmresOptions { tolerance: 1e-10, restart: 40, max_iterations: 3000 }, pfft: PfftOptions::default(), partial: Some(PartialOptions::default()), krylov: Krylov::Auto, lattice_preconditioner: LatticePreconditioner::Auto }
     }
 }
 
@@ -550,15 +555,20 @@ impl InteractionSolver for FftGmresSolver {
     fn solve(&self, sys: &MagneticSystem, b: &[f64], opts: &SolveOptions) -> Result<Solved> {
         let t0 = std::time::Instant::now();
         opts.pfft.validate()?;
+        if let Some(p) = &opts.partial {
+            p.validate()?;
+        }
         // the dense blocks between bodies (and inside bodies neither on a lattice nor fit for
-        // the precorrected FFT)
+        // the precorrected FFT, and not in a partial-cell pair)
         let el = &sys.elements;
+        let joint = partial_pairs(el, &opts.pfft, opts.partial.as_ref());
+        let in_joint = |a: usize, b: usize| joint.iter().any(|&(f, p)| (a == f || a == p) && (b == f || b == p));
         let dense_entries: u64 = el
             .bodies
             .iter()
             .enumerate()
             .flat_map(|(a, ba)| el.bodies.iter().enumerate().map(move |(bi, bb)| (a, ba, bi, bb)))
-            .filter(|(a, ba, bi, _)| !(a == bi && self_fast(el, ba, &opts.pfft)))
+            .filter(|(a, ba, bi, _)| !(a == bi && self_fast(el, ba, &opts.pfft)) && !in_joint(*a, *bi))
             .map(|(_, ba, _, bb)| 9 * ((ba.end - ba.start) as u64) * ((bb.end - bb.start) as u64))
             .sum();
         let equiv_dim = ((dense_entries as f64).sqrt()) as usize;
@@ -568,7 +578,7 @@ impl InteractionSolver for FftGmresSolver {
             (_, LatticePreconditioner::Circulant) => Some(0.0),
             (_, LatticePreconditioner::Auto) => Some(CIRCULANT_MIN_CHI),
         };
-        let op = BlockOperator::new(sys, &opts.pfft, circulant)?;
+        let op = BlockOperator::with_partial(sys, &opts.pfft, opts.partial.as_ref(), circulant)?;
         let assembly_seconds = t0.elapsed().as_secs_f64();
         let sym = if opts.krylov == Krylov::Gmres { None } else { SymmetricForm::new(sys, &op)? };
         if opts.krylov == Krylov::Cg && sym.is_none() {
@@ -674,14 +684,34 @@ fn self_fast(el: &Elements, body: &crate::elements::Body, pfft: &PfftOptions) ->
     body.lattice.is_some() || (body.end - body.start >= PFFT_MIN_ELEMENTS && crate::pfft::eligible(el, body.start, body.end, pfft))
 }
 
+/// Pairs `(full, partial)` of bodies the partial-cell product covers: a lattice body of full
+/// cells and a body of boxes inside its cells without a fast product of its own (each body
+/// in at most one pair).
+fn partial_pairs(el: &Elements, pfft: &PfftOptions, partial: Option<&PartialOptions>) -> Vec<(usize, usize)> {
+    let Some(po) = partial else { return vec![] };
+    let mut pairs: Vec<(usize, usize)> = Vec::new();
+    for (p, bp) in el.bodies.iter().enumerate() {
+        if bp.lattice.is_some() || self_fast(el, bp, pfft) {
+            continue;
+        }
+        let taken = |b: usize| pairs.iter().any(|&(f, q)| f == b || q == b);
+        if let Some(f) = (0..el.bodies.len()).find(|&f| f != p && !taken(f) && crate::partial::embeddable(el, &el.bodies[f], bp, po)) {
+            pairs.push((f, p));
+        }
+    }
+    pairs
+}
+
 /// The interaction operator `x -> x + chi (N x)` without the full dense matrix: each lattice
 /// body's self-interaction by FFT convolution, each other body of identical cuboids by the
-/// precorrected FFT, every other pair of bodies by a stored dense block (`3 n_a x 3 n_b`,
-/// row-major).
+/// precorrected FFT, a lattice body together with a body of boxes inside its cells by the
+/// partial-cell product, every other pair of bodies by a stored dense block
+/// (`3 n_a x 3 n_b`, row-major).
 pub struct BlockOperator<'a> {
     sys: &'a MagneticSystem,
     lattices: Vec<(usize, usize, Option<&'a [usize]>, crate::fft::LatticeConvolution, Option<crate::fft::CirculantInverse>)>,
     pffts: Vec<PrecorrectedFft>,
+    partials: Vec<PartialCellFft>,
     dense: Vec<(std::ops::Range<usize>, std::ops::Range<usize>, Vec<f64>)>,
 }
 
@@ -689,12 +719,26 @@ impl<'a> BlockOperator<'a> {
     /// `circulant = Some(min_chi)`: also build the circulant preconditioner of each lattice
     /// body whose chi is uniform and at least `min_chi` (and > 0).
     pub fn new(sys: &'a MagneticSystem, pfft: &PfftOptions, circulant: Option<f64>) -> Result<Self> {
+        Self::with_partial(sys, pfft, Some(&PartialOptions::default()), circulant)
+    }
+
+    /// [`Self::new`] with the partial-cell product's accuracy (`None`: dense blocks there).
+    pub fn with_partial(sys: &'a MagneticSystem, pfft: &PfftOptions, partial: Option<&PartialOptions>, circulant: Option<f64>) -> Result<Self> {
         let el = &sys.elements;
         let mut lattices = Vec::new();
         let mut pffts = Vec::new();
         let mut dense = Vec::new();
+        let joint = partial_pairs(el, pfft, partial);
+        let mut partials = Vec::new();
+        for &(f, p) in &joint {
+            partials.push(PartialCellFft::new(el, &el.bodies[f], &el.bodies[p], partial.expect("pairs need options"))?);
+        }
+        let in_joint = |a: usize, b: usize| joint.iter().any(|&(f, p)| (a == f || a == p) && (b == f || b == p));
         for (a, ba) in el.bodies.iter().enumerate() {
             for (b, bb) in el.bodies.iter().enumerate() {
+                if in_joint(a, b) {
+                    continue;
+                }
                 if a == b && self_fast(el, ba, pfft) {
                     if let Some(lat) = ba.lattice {
                         // the circulant preconditioner of CG needs one chi > 0 for the body
@@ -724,12 +768,17 @@ impl<'a> BlockOperator<'a> {
                 dense.push((rows, cols, blk));
             }
         }
-        Ok(BlockOperator { sys, lattices, pffts, dense })
+        Ok(BlockOperator { sys, lattices, pffts, partials, dense })
     }
 
     /// The precorrected-FFT parts (off-lattice bodies), for reports.
     pub fn pffts(&self) -> &[PrecorrectedFft] {
         &self.pffts
+    }
+
+    /// The partial-cell parts (lattice bodies with boxes inside their cells), for reports.
+    pub fn partials(&self) -> &[PartialCellFft] {
+        &self.partials
     }
 
     /// `N x` as rows (no identity, no chi).
@@ -755,6 +804,9 @@ impl<'a> BlockOperator<'a> {
                 a[1] += b[1];
                 a[2] += b[2];
             });
+        }
+        for p in &self.partials {
+            p.add_apply(xr, &mut h);
         }
         for (rows, cols, blk) in &self.dense {
             let nc3 = 3 * cols.len();

@@ -186,6 +186,13 @@ fn pfft_options(p: (usize, usize, f64)) -> PyResult<mag::PfftOptions> {
     Ok(o)
 }
 
+fn partial_options(p: Option<(usize, f64)>) -> PyResult<Option<mag::PartialOptions>> {
+    let Some((stencil, near)) = p else { return Ok(None) };
+    let o = mag::PartialOptions { stencil, near };
+    o.validate().map_err(to_py)?;
+    Ok(Some(o))
+}
+
 /// D_M (thesis eq. 2.65): 1 - Pearson correlation of two flattened (n, 3) magnetizations.
 #[pyfunction]
 fn d_m(a: PyReadonlyArray2<f64>, b: PyReadonlyArray2<f64>) -> PyResult<f64> {
@@ -293,10 +300,12 @@ impl System {
     /// Solves; returns (report dict, Solved). `method`: "auto", "dense-lu", "dense-gmres", "fft";
     /// `pfft` = (stencil, refine, near) of the precorrected FFT for off-lattice sets.
     /// `krylov`: "auto", "gmres" or "cg" (the iterative solver of "fft"); `preconditioner`:
-    /// CG's on lattice bodies, "auto", "block-jacobi" or "circulant".
-    #[pyo3(signature = (method="auto", tolerance=1e-10, restart=40, max_iterations=3000, pfft=(4, 1, 4.0), krylov="auto", preconditioner="auto"))]
+    /// CG's on lattice bodies, "auto", "block-jacobi" or "circulant". `partial` = (stencil,
+    /// near) of the partial-cell product for boxes inside a lattice's cells, `None` for dense
+    /// blocks there.
+    #[pyo3(signature = (method="auto", tolerance=1e-10, restart=40, max_iterations=3000, pfft=(4, 1, 4.0), krylov="auto", preconditioner="auto", partial=Some((7, 8.0))))]
     #[allow(clippy::too_many_arguments)]
-    fn solve<'py>(&self, py: Python<'py>, method: &str, tolerance: f64, restart: usize, max_iterations: usize, pfft: (usize, usize, f64), krylov: &str, preconditioner: &str) -> PyResult<(Bound<'py, PyDict>, Solved)> {
+    fn solve<'py>(&self, py: Python<'py>, method: &str, tolerance: f64, restart: usize, max_iterations: usize, pfft: (usize, usize, f64), krylov: &str, preconditioner: &str, partial: Option<(usize, f64)>) -> PyResult<(Bound<'py, PyDict>, Solved)> {
         let lattice_preconditioner = match preconditioner {
             "auto" => mag::LatticePreconditioner::Auto,
             "block-jacobi" => mag::LatticePreconditioner::BlockJacobi,
@@ -310,7 +319,7 @@ impl System {
             "cg" => mag::Krylov::Cg,
             other => return Err(PyValueError::new_err(format!("invalid krylov = {other:?}: allowed 'auto', 'gmres', 'cg'"))),
         };
-        let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations }, pfft: pfft_options(pfft)?, krylov, lattice_preconditioner };
+        let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations }, pfft: pfft_options(pfft)?, krylov, lattice_preconditioner, partial: partial_options(partial)? };
         opts.gmres.validate().map_err(to_py)?;
         let sys = Arc::new(self.system());
         let (m, report) = py.allow_threads(|| sys.solve(&opts).map(|s| (s.m, s.report))).map_err(to_py)?;
@@ -318,12 +327,13 @@ impl System {
     }
 
     /// Solves with grouping (voxels of edge `voxel` [m]); returns (report dict, Solved).
-    #[pyo3(signature = (voxel, min_particles=1, method="auto", tolerance=1e-10, restart=40, max_iterations=3000, fill="bin"))]
+    /// `partial` as in `solve` (the partly filled voxels).
+    #[pyo3(signature = (voxel, min_particles=1, method="auto", tolerance=1e-10, restart=40, max_iterations=3000, fill="bin", partial=Some((7, 8.0))))]
     #[allow(clippy::too_many_arguments)]
-    fn solve_grouped<'py>(&self, py: Python<'py>, voxel: f64, min_particles: usize, method: &str, tolerance: f64, restart: usize, max_iterations: usize, fill: &str) -> PyResult<(Bound<'py, PyDict>, Solved)> {
+    fn solve_grouped<'py>(&self, py: Python<'py>, voxel: f64, min_particles: usize, method: &str, tolerance: f64, restart: usize, max_iterations: usize, fill: &str, partial: Option<(usize, f64)>) -> PyResult<(Bound<'py, PyDict>, Solved)> {
         let fill = parse_fill(fill)?;
         let method = parse_method(method)?;
-        let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations }, ..Default::default() };
+        let opts = mag::SolveOptions { method, gmres: ferrox_core::krylov::GmresOptions { tolerance, restart, max_iterations }, partial: partial_options(partial)?, ..Default::default() };
         opts.gmres.validate().map_err(to_py)?;
         let g = mag::grouping::GroupingOptions { voxel, min_particles, fill };
         let sys = Arc::new(self.system());
