@@ -80,6 +80,34 @@ def test_partly_filled_voxels_keep_the_moment():
     assert moment_g == pytest.approx(moment_ref, rel=1e-2)
 
 
+def test_partial_cell_product_matches_dense_blocks():
+    # a layer 16 mm across and 2.5 mm deep of 0.5 mm particles in 1 mm voxels, as the dome's:
+    # the top voxel layer half full, the round rim cut. The partly filled voxels' product by
+    # the partial-cell FFT (default PartialCells) against dense blocks, both solved to 1e-12:
+    # the magnetizations within 1e-6 (the operator's measured error is 5e-7, the solve's
+    # response to it smaller), and not bit-identical (the fast path ran)
+    h = 0.5e-3
+    ii, jj, kk = np.meshgrid(np.arange(32), np.arange(32), np.arange(5), indexing="ij")
+    c = (np.column_stack([ii.ravel(), jj.ravel(), kk.ravel()]) + 0.5) * h
+    c[:, :2] -= 8e-3
+    c = c[np.hypot(c[:, 0], c[:, 1]) < 8e-3]
+    layer = fx.ElementSet(c, h, 0.5)
+    magnet = fx.CuboidMagnet(center=(0, 0, -0.008), size=(0.01,) * 3, coercivity=159155.0, direction=(0, 0, 1))
+    system = fx.MagneticSystem(sources=[magnet], bodies=[layer])
+    fast = system.solve("grouped", voxel=1e-3, inner="fft", tolerance=1e-12)
+    dense = system.solve("grouped", voxel=1e-3, inner="fft", tolerance=1e-12, partial_cells=None)
+    assert fast.report["voxels"] > 500
+    a, b = fast.magnetization(layer), dense.magnetization(layer)
+    err = np.abs(a - b).max() / np.abs(b).max()
+    assert 0 < err < 1e-6, err
+    with pytest.raises(ValueError, match="stencil"):
+        fx.PartialCells(stencil=4)
+    with pytest.raises(ValueError, match="near"):
+        fx.PartialCells(near=1.0)
+    with pytest.raises(ValueError, match="partial_cells"):
+        system.solve("grouped", voxel=1e-3, partial_cells=(7, 8.0))
+
+
 def test_dropped_voxels_give_finite_magnetizations():
     h = 0.5e-3
     dense = (np.argwhere(np.ones((4, 4, 4))) + 0.5) * h

@@ -38,6 +38,7 @@ from .magnetics import (
     ElementSet,
     MagneticSolution,
     MagneticSystem,
+    PartialCells,
     PrecorrectedFFT,
     RectangularCoil,
     SoftBlock,
@@ -56,5 +57,5 @@ __all__ = [
     "TimestepWarning", "random_bed",
     "FerrofluidMagnetics", "FluidSimulation", "WallParticles", "ferrofluid_force_check", "box_walls", "channel_walls", "cylinder_fluid", "cylinder_walls", "droplet", "fluid_block",
     "MU0", "BoxConductor", "CircularCoil", "CuboidMagnet", "ElementSet", "MagneticSolution",
-    "MagneticSystem", "PrecorrectedFFT", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__", "d_m",
+    "MagneticSystem", "PartialCells", "PrecorrectedFFT", "RectangularCoil", "SoftBlock", "SolverError", "SphereMagnet", "__version__", "d_m",
 ]

@@ -27,7 +27,7 @@ SolverError = _core.SolverError
 __all__ = [
     "MU0", "SolverError", "CuboidMagnet", "SphereMagnet", "BoxConductor", "RectangularCoil",
     "CircularCoil", "SoftBlock", "ElementSet", "MagneticSystem", "MagneticSolution", "d_m",
-    "PrecorrectedFFT",
+    "PartialCells", "PrecorrectedFFT",
 ]
 
 
@@ -59,6 +59,28 @@ class PrecorrectedFFT:
 
     def _tuple(self) -> tuple:
         return (int(self.stencil), int(self.refine), float(self.near))
+
+
+@dataclass(frozen=True)
+class PartialCells:
+    """Accuracy of the fast product ``method="fft"`` uses for a set of boxes that each fit
+    inside one cell of a lattice (grouping's partly filled voxels next to its full ones): the
+    lattice's FFT with each box spread onto ``stencil`` nodes per axis by weights that keep
+    its moments, fields read back by Lagrange interpolation, and the exact tensor for pairs
+    closer than ``near`` cells. Measured against dense blocks (docs/benchmarks.md): the
+    default (7, 8) within 5e-7 of the dense product on a cut surface layer and 5e-8 in the
+    0.5 mm dome's grouped magnetization. ``None`` in its place keeps dense blocks."""
+
+    stencil: int = 7
+    near: float = 8.0
+
+    def __post_init__(self):
+        if int(self.stencil) != self.stencil or self.stencil not in (3, 5, 7, 9):
+            raise ValueError(f"invalid stencil = {self.stencil!r}: 3, 5, 7 or 9 (grid nodes per axis)")
+        _scalar("near", self.near, lo=2.0, hi=20.0)
+
+    def _tuple(self) -> tuple:
+        return (int(self.stencil), float(self.near))
 
 
 class CuboidMagnet:
@@ -302,7 +324,8 @@ class MagneticSystem:
     def solve(self, method: str = "auto", *, tolerance: float = 1e-10, restart: int = 40,
               max_iterations: int = 3000, voxel: float | None = None, min_particles: int = 1,
               inner: str = "auto", pfft: PrecorrectedFFT | None = None,
-              krylov: str = "auto", preconditioner: str = "auto", grouping: str = "bin") -> "MagneticSolution":
+              krylov: str = "auto", preconditioner: str = "auto", grouping: str = "bin",
+              partial_cells: PartialCells | None = PartialCells()) -> "MagneticSolution":
         """Solves for the element magnetizations. ``method``: "auto" (dense LU up to 1500
         unknowns; above, "fft" when lattice bodies hold at least half the elements or there
         are more than 15000 unknowns, else "dense-gmres"), "dense" (LU up to 1500 unknowns,
@@ -319,6 +342,9 @@ class MagneticSystem:
         response inverted per frequency, plus a coarse space of 6^3 boxes for a SoftBlock),
         "block-jacobi" (each cell's 3x3 self-interaction inverted), or "auto" (the circulant
         from chi 100 up, where it saves iterations; GMRES always uses block Jacobi).
+        ``partial_cells`` (a PartialCells, or None for dense blocks): the product of an
+        ElementSet of boxes inside the cells of a lattice body, as grouping's partly filled
+        voxels are.
 
         ``method="grouped"`` groups the particles of every ElementSet into voxels of edge
         ``voxel`` [m] (thesis Sec. 2.2.4), drops voxels with fewer than ``min_particles``,
@@ -342,7 +368,7 @@ class MagneticSystem:
             if grouping not in ("bin", "smooth"):
                 raise ValueError(f"invalid grouping = {grouping!r}: allowed 'bin' (the thesis's) or 'smooth'")
             report, state = self._core.solve_grouped(v, int(min_particles), inner, tolerance, int(restart), int(max_iterations),
-                                                     grouping)
+                                                     grouping, _partial(partial_cells))
             return MagneticSolution(self, state, dict(report))
         if voxel is not None:
             raise ValueError(f"voxel = {voxel!r} is only used by method 'grouped' (method = {method!r})")
@@ -354,7 +380,7 @@ class MagneticSystem:
         if preconditioner not in ("auto", "block-jacobi", "circulant"):
             raise ValueError(f"invalid preconditioner = {preconditioner!r}: allowed 'auto', 'block-jacobi', 'circulant'")
         report, state = self._core.solve(method, tolerance, int(restart), int(max_iterations), p._tuple(), krylov,
-                                         preconditioner)
+                                         preconditioner, _partial(partial_cells))
         return MagneticSolution(self, state, dict(report))
 
     def unsolved(self) -> "MagneticSolution":
@@ -369,6 +395,14 @@ def _pfft(p) -> PrecorrectedFFT:
     if not isinstance(p, PrecorrectedFFT):
         raise ValueError(f"invalid pfft = {p!r}: a ferrox.PrecorrectedFFT or None")
     return p
+
+
+def _partial(p) -> tuple | None:
+    if p is None:
+        return None
+    if not isinstance(p, PartialCells):
+        raise ValueError(f"invalid partial_cells = {p!r}: a ferrox.PartialCells or None (dense blocks)")
+    return p._tuple()
 
 
 def d_m(a, b) -> float:
