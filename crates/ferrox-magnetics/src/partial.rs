@@ -27,7 +27,7 @@
 
 use crate::elements::{Body, Elements, Lattice, Shape};
 use crate::fft::LatticeConvolution;
-use crate::kernels::cuboid;
+use crate::pfft::OffsetTable;
 use ferrox_core::cells::CellList;
 use ferrox_core::error::{FerroxError, Result};
 use rayon::prelude::*;
@@ -260,16 +260,7 @@ impl PartialCellFft {
         let gmax = g[0].max(g[1]).max(g[2]);
         let radius = opts.near * gmax;
         let reach: [usize; 3] = std::array::from_fn(|d| (radius / g[d]).ceil() as usize + 2 + (s - 1));
-        let tdim: [usize; 3] = std::array::from_fn(|d| 2 * reach[d] + 1);
-        let table: Vec<[f64; 6]> = (0..tdim[0] * tdim[1] * tdim[2])
-            .into_par_iter()
-            .map(|idx| {
-                let ox = (idx % tdim[0]) as f64 - reach[0] as f64;
-                let oy = ((idx / tdim[0]) % tdim[1]) as f64 - reach[1] as f64;
-                let oz = (idx / (tdim[0] * tdim[1])) as f64 - reach[2] as f64;
-                cuboid::demag_tensor([ox * g[0], oy * g[1], oz * g[2]], half)
-            })
-            .collect();
+        let table = OffsetTable::new(g, half, reach);
 
         let centres: Vec<[f64; 3]> = (0..n).map(|l| el.centers[global(l)]).collect();
         let cl = CellList::build(&centres, radius);
@@ -312,24 +303,7 @@ impl PartialCellFft {
                             u0[d] = base[i][d] as i64 - base[j][d] as i64 - (lj as i64 - 1);
                             cl_len[d] = li + lj - 1;
                         }
-                        let mut approx = [0.0f64; 6];
-                        for uz in 0..cl_len[2] {
-                            let oz = (u0[2] + uz as i64 + reach[2] as i64) as usize;
-                            let cz = corr[2 * m + uz];
-                            for uy in 0..cl_len[1] {
-                                let oy = (u0[1] + uy as i64 + reach[1] as i64) as usize;
-                                let cyz = cz * corr[m + uy];
-                                let row = tdim[0] * (oy + tdim[1] * oz);
-                                for ux in 0..cl_len[0] {
-                                    let ox = (u0[0] + ux as i64 + reach[0] as i64) as usize;
-                                    let c = cyz * corr[ux];
-                                    let k = &table[row + ox];
-                                    for q in 0..6 {
-                                        approx[q] += c * k[q];
-                                    }
-                                }
-                            }
-                        }
+                        let approx = table.correlated_sum(u0, [&corr[..cl_len[0]], &corr[m..m + cl_len[1]], &corr[2 * m..2 * m + cl_len[2]]]);
                         std::array::from_fn(|q| exact[q] - approx[q])
                     })
                     .collect();

@@ -124,6 +124,57 @@ fn lagrange(tau: f64, s: usize, out: &mut [f64]) {
     }
 }
 
+/// The grid kernel (a cuboid's tensor) at the integer node offsets `-reach..=reach` per
+/// axis: what a precorrection needs to take the grid's share out of a near pair.
+pub(crate) struct OffsetTable {
+    reach: [usize; 3],
+    tdim: [usize; 3],
+    table: Vec<[f64; 6]>,
+}
+
+impl OffsetTable {
+    /// Tensors of the cuboid of half-sizes `half` at offsets `k g` (`g` the grid spacing).
+    pub(crate) fn new(g: [f64; 3], half: [f64; 3], reach: [usize; 3]) -> Self {
+        let tdim: [usize; 3] = std::array::from_fn(|d| 2 * reach[d] + 1);
+        let table = (0..tdim[0] * tdim[1] * tdim[2])
+            .into_par_iter()
+            .map(|idx| {
+                let ox = (idx % tdim[0]) as f64 - reach[0] as f64;
+                let oy = ((idx / tdim[0]) % tdim[1]) as f64 - reach[1] as f64;
+                let oz = (idx / (tdim[0] * tdim[1])) as f64 - reach[2] as f64;
+                cuboid::demag_tensor([ox * g[0], oy * g[1], oz * g[2]], half)
+            })
+            .collect();
+        OffsetTable { reach, tdim, table }
+    }
+
+    /// The grid's share of a pair, `sum_u K(u) c_x(u_x) c_y(u_y) c_z(u_z)` over node offsets
+    /// `u_d = u0_d + k`, `k < c_d.len()` (`c_d` the 1-D correlations of the target's and the
+    /// source's weights); every offset must lie within the table's reach.
+    #[inline]
+    pub(crate) fn correlated_sum(&self, u0: [i64; 3], c: [&[f64]; 3]) -> [f64; 6] {
+        let (reach, tdim) = (self.reach, self.tdim);
+        let mut approx = [0.0f64; 6];
+        for (uz, &cz) in c[2].iter().enumerate() {
+            let oz = (u0[2] + uz as i64 + reach[2] as i64) as usize;
+            for (uy, &cy) in c[1].iter().enumerate() {
+                let oy = (u0[1] + uy as i64 + reach[1] as i64) as usize;
+                let cyz = cz * cy;
+                let row = tdim[0] * (oy + tdim[1] * oz);
+                for (ux, &cx) in c[0].iter().enumerate() {
+                    let ox = (u0[0] + ux as i64 + reach[0] as i64) as usize;
+                    let w = cyz * cx;
+                    let k = &self.table[row + ox];
+                    for q in 0..6 {
+                        approx[q] += w * k[q];
+                    }
+                }
+            }
+        }
+        approx
+    }
+}
+
 impl PrecorrectedFft {
     /// Builds the operator for elements `start..end` of `el` (checked with [`eligible`]).
     pub fn new(el: &Elements, start: usize, end: usize, opts: &PfftOptions) -> Result<Self> {
@@ -184,16 +235,7 @@ impl PrecorrectedFft {
         let edge = 2.0 * half[0].max(half[1]).max(half[2]);
         let radius = opts.near * edge;
         let reach: [usize; 3] = std::array::from_fn(|d| (radius / g[d]).ceil() as usize + 1 + (s - 1));
-        let tdim: [usize; 3] = std::array::from_fn(|d| 2 * reach[d] + 1);
-        let table: Vec<[f64; 6]> = (0..tdim[0] * tdim[1] * tdim[2])
-            .into_par_iter()
-            .map(|idx| {
-                let ox = (idx % tdim[0]) as f64 - reach[0] as f64;
-                let oy = ((idx / tdim[0]) % tdim[1]) as f64 - reach[1] as f64;
-                let oz = (idx / (tdim[0] * tdim[1])) as f64 - reach[2] as f64;
-                cuboid::demag_tensor([ox * g[0], oy * g[1], oz * g[2]], half)
-            })
-            .collect();
+        let table = OffsetTable::new(g, half, reach);
 
         // near pairs (self included) and their corrections. A pair's correction is the same
         // tensor both ways (the cuboid kernel is even, N(-r) = N(r), and swapping the pair
@@ -233,25 +275,8 @@ impl PrecorrectedFft {
                                 }
                             }
                         }
-                        let delta: [i64; 3] = std::array::from_fn(|d| base[i][d] as i64 - base[j][d] as i64);
-                        let mut approx = [0.0f64; 6];
-                        for uz in 0..m {
-                            let oz = (delta[2] + uz as i64 - (s as i64 - 1) + reach[2] as i64) as usize;
-                            let cz = corr[2 * m + uz];
-                            for uy in 0..m {
-                                let oy = (delta[1] + uy as i64 - (s as i64 - 1) + reach[1] as i64) as usize;
-                                let cyz = cz * corr[m + uy];
-                                let row = tdim[0] * (oy + tdim[1] * oz);
-                                for ux in 0..m {
-                                    let ox = (delta[0] + ux as i64 - (s as i64 - 1) + reach[0] as i64) as usize;
-                                    let c = cyz * corr[ux];
-                                    let k = &table[row + ox];
-                                    for q in 0..6 {
-                                        approx[q] += c * k[q];
-                                    }
-                                }
-                            }
-                        }
+                        let u0: [i64; 3] = std::array::from_fn(|d| base[i][d] as i64 - base[j][d] as i64 - (s as i64 - 1));
+                        let approx = table.correlated_sum(u0, [&corr[..m], &corr[m..2 * m], &corr[2 * m..]]);
                         std::array::from_fn(|q| exact[q] - approx[q])
                     })
                     .collect();
