@@ -27,7 +27,7 @@
 
 use crate::elements::{Body, Elements, Lattice, Shape};
 use crate::fft::LatticeConvolution;
-use crate::pfft::OffsetTable;
+use crate::pfft::{for_tensor_stencil, OffsetTable};
 use ferrox_core::cells::CellList;
 use ferrox_core::error::{FerroxError, Result};
 use rayon::prelude::*;
@@ -364,23 +364,14 @@ impl PartialCellFft {
 
     /// Calls `f(node, weight)` over element `l`'s stencil with weights `w`.
     #[inline(always)]
-    fn for_stencil(&self, l: usize, w: &[f64], mut f: impl FnMut(usize, f64)) {
+    fn for_stencil(&self, l: usize, w: &[f64], f: impl FnMut(usize, f64)) {
         let s = self.s;
         let [nx, ny, _] = self.dims;
-        let b = self.base[l];
         let n = self.len[l];
         let wx = &w[3 * l * s..3 * l * s + n[0] as usize];
         let wy = &w[(3 * l + 1) * s..(3 * l + 1) * s + n[1] as usize];
         let wz = &w[(3 * l + 2) * s..(3 * l + 2) * s + n[2] as usize];
-        for (c, &vz) in wz.iter().enumerate() {
-            for (q, &vy) in wy.iter().enumerate() {
-                let wyz = vz * vy;
-                let row = nx * (b[1] as usize + q + ny * (b[2] as usize + c)) + b[0] as usize;
-                for (a, &vx) in wx.iter().enumerate() {
-                    f(row + a, wyz * vx);
-                }
-            }
-        }
+        for_tensor_stencil([nx, ny], self.base[l], [wx, wy, wz], f);
     }
 
     /// Adds `N m` of the two bodies' elements onto their rows of `h` (`m`, `h` all the

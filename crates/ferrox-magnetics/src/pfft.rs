@@ -124,6 +124,21 @@ fn lagrange(tau: f64, s: usize, out: &mut [f64]) {
     }
 }
 
+/// Calls `f(node, weight)` over the tensor-product stencil with first node `b` and 1-D weights
+/// `w` (x fastest) on a grid of `nx x ny x _` nodes.
+#[inline(always)]
+pub(crate) fn for_tensor_stencil([nx, ny]: [usize; 2], b: [u32; 3], w: [&[f64]; 3], mut f: impl FnMut(usize, f64)) {
+    for (c, &vz) in w[2].iter().enumerate() {
+        for (q, &vy) in w[1].iter().enumerate() {
+            let wyz = vz * vy;
+            let row = nx * (b[1] as usize + q + ny * (b[2] as usize + c)) + b[0] as usize;
+            for (a, &vx) in w[0].iter().enumerate() {
+                f(row + a, wyz * vx);
+            }
+        }
+    }
+}
+
 /// The grid kernel (a cuboid's tensor) at the integer node offsets `-reach..=reach` per
 /// axis: what a precorrection needs to take the grid's share out of a near pair.
 pub(crate) struct OffsetTable {
@@ -344,22 +359,13 @@ impl PrecorrectedFft {
 
     /// Calls `f(node, weight)` for the `s^3` grid nodes of element `i`'s stencil, x fastest.
     #[inline(always)]
-    fn for_stencil(&self, i: usize, mut f: impl FnMut(usize, f64)) {
+    fn for_stencil(&self, i: usize, f: impl FnMut(usize, f64)) {
         let s = self.s;
         let [nx, ny, _] = self.dims;
-        let b = self.base[i];
         let wx = &self.w[3 * i * s..(3 * i + 1) * s];
         let wy = &self.w[(3 * i + 1) * s..(3 * i + 2) * s];
         let wz = &self.w[(3 * i + 2) * s..(3 * i + 3) * s];
-        for (c, &vz) in wz.iter().enumerate() {
-            for (bq, &vy) in wy.iter().enumerate() {
-                let wyz = vz * vy;
-                let row = nx * (b[1] as usize + bq + ny * (b[2] as usize + c)) + b[0] as usize;
-                for (a, &vx) in wx.iter().enumerate() {
-                    f(row + a, wyz * vx);
-                }
-            }
-        }
+        for_tensor_stencil([nx, ny], self.base[i], [wx, wy, wz], f);
     }
 
     /// `h = N m` for this set's elements (`m`, `h` local rows).
