@@ -424,6 +424,7 @@ impl PartialCellFft {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::pfft::tests::{dense_product, rel_err};
 
     /// A block of `nx x ny x nz` full cells of edge `h` with a top layer of boxes of
     /// pseudo-random heights, and the block's x = 0 column cut to random widths (a rim).
@@ -471,32 +472,11 @@ mod tests {
         el
     }
 
-    fn dense_product(el: &Elements, m: &[[f64; 3]]) -> Vec<[f64; 3]> {
-        (0..el.len())
-            .into_par_iter()
-            .map(|i| {
-                let mut h = [0.0; 3];
-                for (j, mj) in m.iter().enumerate() {
-                    let t = el.tensor(j, el.centers[i]);
-                    h[0] += t[0] * mj[0] + t[3] * mj[1] + t[4] * mj[2];
-                    h[1] += t[3] * mj[0] + t[1] * mj[1] + t[5] * mj[2];
-                    h[2] += t[4] * mj[0] + t[5] * mj[1] + t[2] * mj[2];
-                }
-                h
-            })
-            .collect()
-    }
-
     fn fast_product(el: &Elements, m: &[[f64; 3]], o: &PartialOptions) -> (Vec<[f64; 3]>, usize) {
         let p = PartialCellFft::new(el, &el.bodies[0], &el.bodies[1], o).unwrap();
         let mut h = vec![[0.0; 3]; el.len()];
         p.add_apply(m, &mut h);
         (h, p.near_pairs())
-    }
-
-    fn rel_err(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
-        let scale = b.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-        a.iter().flatten().zip(b.iter().flatten()).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
     }
 
     fn field(n: usize) -> Vec<[f64; 3]> {

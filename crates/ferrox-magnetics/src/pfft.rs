@@ -404,7 +404,7 @@ impl PrecorrectedFft {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn cloud(n: usize, disp: f64) -> Elements {
@@ -427,8 +427,10 @@ mod tests {
         el
     }
 
-    fn dense_product(el: &Elements, m: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    /// The dense product `sum_j N(x_i - x_j) m_j`, the reference of the fast ones.
+    pub(crate) fn dense_product(el: &Elements, m: &[[f64; 3]]) -> Vec<[f64; 3]> {
         (0..el.len())
+            .into_par_iter()
             .map(|i| {
                 let mut h = [0.0; 3];
                 for (j, mj) in m.iter().enumerate() {
@@ -442,7 +444,8 @@ mod tests {
             .collect()
     }
 
-    fn rel_err(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    /// Max |a - b| over the largest |b|.
+    pub(crate) fn rel_err(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
         let scale = b.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
         a.iter().flatten().zip(b.iter().flatten()).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
     }
