@@ -27,7 +27,7 @@
 
 use crate::elements::{Body, Elements, Lattice, Shape};
 use crate::fft::LatticeConvolution;
-use crate::pfft::{for_tensor_stencil, OffsetTable};
+use crate::pfft::{for_tensor_stencil, near_sorted, OffsetTable};
 use ferrox_core::cells::CellList;
 use ferrox_core::error::{FerroxError, Result};
 use rayon::prelude::*;
@@ -269,15 +269,7 @@ impl PartialCellFft {
             .into_par_iter()
             .map(|i| {
                 let xi = centres[i];
-                let mut js = Vec::new();
-                cl.for_each_candidate(xi, |j| {
-                    let c = centres[j];
-                    let d2 = (xi[0] - c[0]).powi(2) + (xi[1] - c[1]).powi(2) + (xi[2] - c[2]).powi(2);
-                    if (i >= nf || j >= nf) && d2 < r2 {
-                        js.push(j as u32);
-                    }
-                });
-                js.sort_unstable();
+                let js = near_sorted(&cl, &centres, xi, r2, |j| i >= nf || j >= nf);
                 let m = 2 * s - 1;
                 let mut corr = vec![0.0; 3 * m];
                 let ts = js

@@ -139,6 +139,21 @@ pub(crate) fn for_tensor_stencil([nx, ny]: [usize; 2], b: [u32; 3], w: [&[f64]; 
     }
 }
 
+/// The points `j` of `cl` (built on `centres`) closer to `x` than `sqrt(r2)` with `keep(j)`,
+/// by increasing index.
+pub(crate) fn near_sorted(cl: &CellList, centres: &[[f64; 3]], x: [f64; 3], r2: f64, keep: impl Fn(usize) -> bool) -> Vec<u32> {
+    let mut js = Vec::new();
+    cl.for_each_candidate(x, |j| {
+        let c = centres[j];
+        let d2 = (x[0] - c[0]).powi(2) + (x[1] - c[1]).powi(2) + (x[2] - c[2]).powi(2);
+        if d2 < r2 && keep(j) {
+            js.push(j as u32);
+        }
+    });
+    js.sort_unstable();
+    js
+}
+
 /// The grid kernel (a cuboid's tensor) at the integer node offsets `-reach..=reach` per
 /// axis: what a precorrection needs to take the grid's share out of a near pair.
 pub(crate) struct OffsetTable {
@@ -262,15 +277,7 @@ impl PrecorrectedFft {
             .into_par_iter()
             .map(|i| {
                 let xi = centres[i];
-                let mut js = Vec::new();
-                cl.for_each_candidate(xi, |j| {
-                    let c = centres[j];
-                    let d2 = (xi[0] - c[0]).powi(2) + (xi[1] - c[1]).powi(2) + (xi[2] - c[2]).powi(2);
-                    if j >= i && d2 < r2 {
-                        js.push(j as u32);
-                    }
-                });
-                js.sort_unstable();
+                let js = near_sorted(&cl, centres, xi, r2, |j| j >= i);
                 let m = 2 * s - 1;
                 let mut corr = vec![0.0; 3 * m];
                 let ts: Vec<[f64; 6]> = js
