@@ -104,6 +104,8 @@ def test_partial_cell_product_matches_dense_blocks():
         fx.PartialCells(stencil=4)
     with pytest.raises(ValueError, match="near"):
         fx.PartialCells(near=1.0)
+    with pytest.raises(ValueError, match="stencil - 1"):
+        fx.PartialCells(stencil=9, near=6.0)
     with pytest.raises(ValueError, match="partial_cells"):
         system.solve("grouped", voxel=1e-3, partial_cells=(7, 8.0))
 

@@ -78,6 +78,9 @@ class PartialCells:
         if int(self.stencil) != self.stencil or self.stencil not in (3, 5, 7, 9):
             raise ValueError(f"invalid stencil = {self.stencil!r}: 3, 5, 7 or 9 (grid nodes per axis)")
         _scalar("near", self.near, lo=2.0, hi=20.0)
+        if self.near < self.stencil - 1:
+            raise ValueError(f"invalid near = {self.near!r}: at least stencil - 1 = {self.stencil - 1} cells "
+                             "(a stencil wider than the near zone interpolates its closest far pairs poorly)")
 
     def _tuple(self) -> tuple:
         return (int(self.stencil), float(self.near))

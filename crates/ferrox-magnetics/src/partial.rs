@@ -55,8 +55,10 @@ impl PartialOptions {
         if !(3..=9).contains(&self.stencil) || self.stencil % 2 == 0 {
             return Err(FerroxError::invalid("partial.stencil", self.stencil, "3, 5, 7 or 9 grid nodes per axis"));
         }
-        if !(self.near.is_finite() && (2.0..=20.0).contains(&self.near)) {
-            return Err(FerroxError::invalid("partial.near", self.near, "2 to 20 cells"));
+        if !(self.near.is_finite() && (2.0..=20.0).contains(&self.near) && self.near >= (self.stencil - 1) as f64) {
+            // a stencil wider than the near zone leaves its closest far pairs to a poor
+            // interpolation (measured: the error grows with the stencil there)
+            return Err(FerroxError::invalid("partial.near", self.near, format!("2 to 20 cells and at least stencil - 1 = {}", self.stencil - 1)));
         }
         Ok(())
     }
@@ -75,10 +77,12 @@ fn node_of(lat: &Lattice, c: [f64; 3]) -> [i64; 3] {
 }
 
 /// Whether every element of `partial` is a cuboid inside one cell of `full`'s lattice, whose
-/// elements are that lattice's cells, and the joint grid is compact.
+/// elements are that lattice's cells, at least one of them smaller than its cell (a body of
+/// whole cells keeps its own lattice and preconditioner), and the joint grid is compact.
+/// `partial` may be a lattice of its own (a free surface cut at one height everywhere).
 pub fn embeddable(el: &Elements, full: &Body, partial: &Body, opts: &PartialOptions) -> bool {
     let Some(lat) = full.lattice else { return false };
-    if partial.lattice.is_some() || partial.end <= partial.start || full.end <= full.start {
+    if partial.end <= partial.start || full.end <= full.start {
         return false;
     }
     let g = lat.spacing;
@@ -87,6 +91,7 @@ pub fn embeddable(el: &Elements, full: &Body, partial: &Body, opts: &PartialOpti
         return false; // cells smaller than the spacing (not a lattice of full cells)
     }
     let (mut lo, mut hi) = ([0i64; 3], [lat.dims[0] as i64 - 1, lat.dims[1] as i64 - 1, lat.dims[2] as i64 - 1]);
+    let mut smaller = false;
     for i in partial.start..partial.end {
         if el.shape[i] != Shape::Cuboid {
             return false;
@@ -95,12 +100,17 @@ pub fn embeddable(el: &Elements, full: &Body, partial: &Body, opts: &PartialOpti
         let k = node_of(&lat, c);
         for d in 0..3 {
             let off = (c[d] - (lat.origin[d] + k[d] as f64 * g[d])).abs();
-            if off + el.half[i][d] > g[d] / 2.0 * (1.0 + FIT_RTOL) + FIT_RTOL * g[d] {
+            // written so that NaN fails
+            if !(off + el.half[i][d] <= g[d] / 2.0 + FIT_RTOL * g[d]) {
                 return false;
             }
+            smaller |= el.half[i][d] < g[d] / 2.0 * (1.0 - FIT_RTOL);
             lo[d] = lo[d].min(k[d]);
             hi[d] = hi[d].max(k[d]);
         }
+    }
+    if !smaller {
+        return false;
     }
     let pad = opts.stencil as f64;
     let nodes: f64 = (0..3).map(|d| (hi[d] - lo[d]) as f64 + pad).product();
@@ -259,7 +269,8 @@ impl PartialCellFft {
         // the grid kernel at the offsets near pairs reach
         let gmax = g[0].max(g[1]).max(g[2]);
         let radius = opts.near * gmax;
-        let reach: [usize; 3] = std::array::from_fn(|d| (radius / g[d]).ceil() as usize + 2 + (s - 1));
+        // node offsets never exceed the grid's extent
+        let reach: [usize; 3] = std::array::from_fn(|d| ((radius / g[d]).ceil() as usize + 2 + (s - 1)).min(dims[d]));
         let table = OffsetTable::new(g, half, reach);
 
         let centres: Vec<[f64; 3]> = (0..n).map(|l| el.centers[global(l)]).collect();
@@ -531,6 +542,36 @@ mod tests {
     }
 
     #[test]
+    fn the_operator_pairs_the_boxes_with_their_own_lattice() {
+        // voxels (2 mm) under a flat cut top layer (every box 2 x 2 x 1 mm: a lattice of its
+        // own) beside a coarse block of 4 mm cells whose cells would hold the boxes too: the
+        // top layer joins the voxels, the block keeps its own FFT, and the product matches the
+        // dense one
+        let h = 2e-3;
+        let (mut fc, mut tc) = (Vec::new(), Vec::new());
+        for j in 0..6 {
+            for i in 0..6 {
+                for k in 0..2 {
+                    fc.push([(i as f64 + 0.5) * h, (j as f64 + 0.5) * h, (k as f64 + 0.5) * h]);
+                }
+                tc.push([(i as f64 + 0.5) * h, (j as f64 + 0.5) * h, 2.0 * h + h / 4.0]);
+            }
+        }
+        let mut el = Elements::default();
+        el.add_block("block", [0.012 + 4e-3, 0.006, 0.004], [8e-3, 8e-3, 8e-3], &[1.0; 8], [2, 2, 2]).unwrap();
+        el.add_set("voxels", &fc, &vec![[h; 3]; fc.len()], &vec![0.5; fc.len()], Shape::Cuboid).unwrap();
+        el.add_set("top", &tc, &vec![[h, h, h / 2.0]; tc.len()], &vec![0.5; tc.len()], Shape::Cuboid).unwrap();
+        assert!(el.bodies.iter().all(|b| b.lattice.is_some()));
+        let sys = crate::system::MagneticSystem { sources: vec![], elements: el.clone() };
+        let op = crate::system::BlockOperator::new(&sys, &crate::pfft::PfftOptions::default(), None).unwrap();
+        assert_eq!(op.partials().len(), 1);
+        let (f, p) = op.partials()[0].ranges();
+        assert_eq!((f, p), (el.bodies[1].start..el.bodies[1].end, el.bodies[2].start..el.bodies[2].end));
+        let err = sys.check_fast_operator(&crate::pfft::PfftOptions::default()).unwrap();
+        assert!(err < 1e-6, "{err}");
+    }
+
+    #[test]
     fn embeddable_needs_boxes_inside_cells() {
         let el = surface_case(4, 3, 2);
         let o = PartialOptions::default();
@@ -541,7 +582,7 @@ mod tests {
         let i = e2.bodies[1].start;
         e2.centers[i][0] += 0.6e-3;
         assert!(!embeddable(&e2, &e2.bodies[0], &e2.bodies[1], &o));
-        for bad in [PartialOptions { stencil: 4, near: 6.0 }, PartialOptions { stencil: 11, near: 6.0 }, PartialOptions { stencil: 7, near: 1.0 }, PartialOptions { stencil: 7, near: f64::NAN }] {
+        for bad in [PartialOptions { stencil: 4, near: 6.0 }, PartialOptions { stencil: 11, near: 6.0 }, PartialOptions { stencil: 7, near: 1.0 }, PartialOptions { stencil: 7, near: 5.0 }, PartialOptions { stencil: 7, near: f64::NAN }] {
             assert!(bad.validate().is_err());
         }
     }

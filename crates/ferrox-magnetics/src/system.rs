@@ -561,7 +561,7 @@ impl InteractionSolver for FftGmresSolver {
         // the dense blocks between bodies (and inside bodies neither on a lattice nor fit for
         // the precorrected FFT, and not in a partial-cell pair)
         let el = &sys.elements;
-        let joint = partial_pairs(el, &opts.pfft, opts.partial.as_ref());
+        let joint = partial_pairs(el, opts.partial.as_ref());
         let in_joint = |a: usize, b: usize| joint.iter().any(|&(f, p)| (a == f || a == p) && (b == f || b == p));
         let dense_entries: u64 = el
             .bodies
@@ -685,17 +685,27 @@ fn self_fast(el: &Elements, body: &crate::elements::Body, pfft: &PfftOptions) ->
 }
 
 /// Pairs `(full, partial)` of bodies the partial-cell product covers: a lattice body of full
-/// cells and a body of boxes inside its cells without a fast product of its own (each body
-/// in at most one pair).
-fn partial_pairs(el: &Elements, pfft: &PfftOptions, partial: Option<&PartialOptions>) -> Vec<(usize, usize)> {
+/// cells and a body of boxes inside its cells (each body in at most one pair; of several
+/// lattices that would hold the boxes, the one of the smallest cells, which the boxes were
+/// cut from: grouping's voxels rather than a coarser block beside them).
+fn partial_pairs(el: &Elements, partial: Option<&PartialOptions>) -> Vec<(usize, usize)> {
     let Some(po) = partial else { return vec![] };
+    let nb = el.bodies.len();
+    let fits = |f: usize, p: usize| f != p && crate::partial::embeddable(el, &el.bodies[f], &el.bodies[p], po);
+    // a body that can hold another's boxes is a host, never itself the boxes (grouping's
+    // voxels may fit inside a coarser block's cells; they stay the partial voxels' host)
+    let host: Vec<bool> = (0..nb).map(|f| (0..nb).any(|p| fits(f, p))).collect();
     let mut pairs: Vec<(usize, usize)> = Vec::new();
-    for (p, bp) in el.bodies.iter().enumerate() {
-        if bp.lattice.is_some() || self_fast(el, bp, pfft) {
+    for p in 0..nb {
+        let taken = |b: usize| pairs.iter().any(|&(f, q)| f == b || q == b);
+        if host[p] || taken(p) {
             continue;
         }
-        let taken = |b: usize| pairs.iter().any(|&(f, q)| f == b || q == b);
-        if let Some(f) = (0..el.bodies.len()).find(|&f| f != p && !taken(f) && crate::partial::embeddable(el, &el.bodies[f], bp, po)) {
+        let cell = |f: usize| el.bodies[f].lattice.map_or(f64::INFINITY, |l| l.spacing[0] * l.spacing[1] * l.spacing[2]);
+        let best = (0..nb)
+            .filter(|&f| !taken(f) && fits(f, p))
+            .min_by(|&a, &b| cell(a).total_cmp(&cell(b)));
+        if let Some(f) = best {
             pairs.push((f, p));
         }
     }
@@ -728,7 +738,7 @@ impl<'a> BlockOperator<'a> {
         let mut lattices = Vec::new();
         let mut pffts = Vec::new();
         let mut dense = Vec::new();
-        let joint = partial_pairs(el, pfft, partial);
+        let joint = partial_pairs(el, partial);
         let mut partials = Vec::new();
         for &(f, p) in &joint {
             partials.push(PartialCellFft::new(el, &el.bodies[f], &el.bodies[p], partial.expect("pairs need options"))?);
