@@ -2,7 +2,8 @@
 //! kernel: the interaction `h_i = sum_j N(x_i - x_j) m_j` of an `nx x ny x nz` lattice is a
 //! discrete convolution (translation invariance), evaluated in O(N log N) by zero-padding to
 //! `2nx x 2ny x 2nz` and multiplying spectra (as in mumax3 and OOMMF). The kernel spectrum is
-//! computed once per lattice geometry.
+//! computed once per lattice geometry and kept for the next operator of the same geometry
+//! (up to [`KERNEL_CACHE_BYTES`] of the most recent ones).
 //!
 //! The 3-D real transform is composed here from the 1-D plans of `realfft` (x, real to
 //! complex) and `rustfft` (y and z, complex), because neither crate offers a multi-dimensional
@@ -206,14 +207,71 @@ impl SharedMut {
     }
 }
 
+/// Kernel spectra of the 6 tensor components (xx, yy, zz, xy, xz, yz), pre-scaled by the
+/// inverse transform's 1/(px py pz).
+type KernelSpectra = Arc<Vec<Vec<Complex64>>>;
+
+/// Lattice dimensions, cell spacing and cell half-sizes (as bits): what a kernel depends on.
+type KernelKey = ([usize; 3], [u64; 3], [u64; 3]);
+
+/// Kernel spectra and circulant inverses of the most recently used geometries are kept up to
+/// this many bytes in all, so a geometry solved again (a time loop re-solving the same blocks
+/// or voxel grid, a field sweep) skips the kernel's tensors (one cuboid tensor per padded
+/// cell, ~1 s at 10^6 cells on 2 cores) and transforms. A larger one is used and not kept.
+pub const KERNEL_CACHE_BYTES: usize = 256 << 20;
+
+#[derive(Clone)]
+enum Cached {
+    Kernel(KernelSpectra),
+    /// A circulant inverse's per-frequency matrices, for one `1/chi` (its bits in the key).
+    Circulant(Arc<Vec<[f64; 6]>>),
+}
+
+impl Cached {
+    fn bytes(&self) -> usize {
+        match self {
+            Cached::Kernel(k) => k.iter().map(|c| c.len() * std::mem::size_of::<Complex64>()).sum(),
+            Cached::Circulant(c) => c.len() * 48,
+        }
+    }
+}
+
+/// Cache key: the geometry and, for a circulant inverse, `1/chi`'s bits.
+type CacheKey = (KernelKey, Option<u64>);
+
+static KERNEL_CACHE: std::sync::Mutex<Vec<(CacheKey, Cached)>> = std::sync::Mutex::new(Vec::new());
+
+/// The cached entry of `key`, moved to the front (most recent).
+fn cache_get(key: &CacheKey) -> Option<Cached> {
+    let mut c = KERNEL_CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    let i = c.iter().position(|(k, _)| k == key)?;
+    let e = c.remove(i);
+    let v = e.1.clone();
+    c.insert(0, e);
+    Some(v)
+}
+
+/// Keeps `v` as the most recent entry, evicting the least recent past the byte budget.
+fn cache_put(key: CacheKey, v: Cached) {
+    if v.bytes() > KERNEL_CACHE_BYTES {
+        return;
+    }
+    let mut c = KERNEL_CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    c.retain(|(k, _)| *k != key);
+    c.insert(0, (key, v));
+    let mut total = 0;
+    c.retain(|(_, s)| {
+        total += s.bytes();
+        total <= KERNEL_CACHE_BYTES
+    });
+}
+
 /// The demagnetizing-field convolution of one lattice: `apply` maps cell magnetizations to
 /// `sum_j N(x_i - x_j) m_j` (self term included).
 pub struct LatticeConvolution {
     pub dims: [usize; 3],
     fft: Fft3,
-    /// Kernel spectra of the 6 tensor components (xx, yy, zz, xy, xz, yz), pre-scaled by the
-    /// inverse transform's 1/(px py pz).
-    kernel: Vec<Vec<Complex64>>,
+    kernel: KernelSpectra,
 }
 
 impl LatticeConvolution {
@@ -228,6 +286,19 @@ impl LatticeConvolution {
         let [nx, ny, nz] = lat.dims;
         let p = [2 * nx, 2 * ny, 2 * nz];
         let fft = Fft3::new(p);
+        let key: KernelKey = (lat.dims, lat.spacing.map(f64::to_bits), half.map(f64::to_bits));
+        if let Some(Cached::Kernel(kernel)) = cache_get(&(key, None)) {
+            let circ = match inv_chi {
+                None => Some(None),
+                Some(k) => match cache_get(&(key, Some(k.to_bits()))) {
+                    Some(Cached::Circulant(inv)) => Some(Some(CirculantInverse { dims: lat.dims, fft: Fft3::new(lat.dims), inv })),
+                    _ => None,
+                },
+            };
+            if let Some(circ) = circ {
+                return (LatticeConvolution { dims: lat.dims, fft, kernel }, circ);
+            }
+        }
         let total = p[0] * p[1] * p[2];
         // kernel at every padded index: offset d in [-(n-1), n-1] stored at d mod p; the
         // offset +-n (index n) never occurs and stays 0
@@ -256,7 +327,7 @@ impl LatticeConvolution {
             .collect();
         let circulant = inv_chi.and_then(|k| CirculantInverse::new(lat.dims, p, &tensors, k));
         let scale = 1.0 / total as f64;
-        let kernel = (0..6)
+        let kernel: Vec<Vec<Complex64>> = (0..6)
             .map(|c| {
                 let mut real: Vec<f64> = tensors.iter().map(|t| t[c] * scale).collect();
                 let mut spec = vec![Complex64::new(0.0, 0.0); fft.spectrum_len()];
@@ -264,6 +335,11 @@ impl LatticeConvolution {
                 spec
             })
             .collect();
+        let kernel = Arc::new(kernel);
+        cache_put((key, None), Cached::Kernel(kernel.clone()));
+        if let (Some(k), Some(c)) = (inv_chi, &circulant) {
+            cache_put((key, Some(k.to_bits())), Cached::Circulant(c.inv.clone()));
+        }
         (LatticeConvolution { dims: lat.dims, fft, kernel }, circulant)
     }
 
@@ -326,7 +402,7 @@ pub struct CirculantInverse {
     fft: Fft3,
     /// Per frequency of the half spectrum: the inverse of `1/chi + C(k)`, `[xx, yy, zz, xy,
     /// xz, yz]`, pre-scaled by the inverse transform's `1 / (nx ny nz)`.
-    inv: Vec<[f64; 6]>,
+    inv: Arc<Vec<[f64; 6]>>,
 }
 
 impl CirculantInverse {
@@ -401,7 +477,7 @@ impl CirculantInverse {
                 Some([i[0][0] * scale, i[1][1] * scale, i[2][2] * scale, i[0][1] * scale, i[0][2] * scale, i[1][2] * scale])
             })
             .collect();
-        Some(CirculantInverse { dims, fft, inv: inv? })
+        Some(CirculantInverse { dims, fft, inv: Arc::new(inv?) })
     }
 
     /// `z = P^-1 r` for elements on the lattice (rows as in [`LatticeConvolution::apply`]).
@@ -415,6 +491,51 @@ impl CirculantInverse {
         match index {
             None => z.par_iter_mut().enumerate().for_each(|(e, zi)| *zi = [outs[0][e], outs[1][e], outs[2][e]]),
             Some(idx) => z.par_iter_mut().zip(idx.par_iter()).for_each(|(zi, &f)| *zi = [outs[0][f], outs[1][f], outs[2][f]]),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kernels_are_kept_by_geometry() {
+        // a second convolution of the same geometry shares the first one's kernel spectra (no
+        // tensors, no transforms) and gives the same product; another spacing does not
+        let lat = Lattice { origin: [0.0; 3], spacing: [1e-3, 1e-3, 0.5e-3], dims: [5, 4, 3] };
+        let half = [0.5e-3, 0.5e-3, 0.25e-3];
+        let a = LatticeConvolution::new(&lat, half);
+        let b = LatticeConvolution::new(&lat, half);
+        assert!(Arc::ptr_eq(&a.kernel, &b.kernel));
+        // a circulant for one chi is kept too; another chi builds its own
+        let (_, c1) = LatticeConvolution::with_circulant(&lat, half, Some(0.01));
+        let (_, c2) = LatticeConvolution::with_circulant(&lat, half, Some(0.01));
+        let (_, c3) = LatticeConvolution::with_circulant(&lat, half, Some(0.02));
+        let (c1, c2, c3) = (c1.unwrap(), c2.unwrap(), c3.unwrap());
+        assert!(Arc::ptr_eq(&c1.inv, &c2.inv) && !Arc::ptr_eq(&c1.inv, &c3.inv));
+        let other = Lattice { spacing: [1e-3, 1e-3, 0.6e-3], ..lat };
+        let c = LatticeConvolution::new(&other, [0.5e-3, 0.5e-3, 0.3e-3]);
+        assert!(!Arc::ptr_eq(&a.kernel, &c.kernel));
+        let m: Vec<[f64; 3]> = (0..60).map(|i| [(i % 7) as f64, 1.0, (i % 3) as f64]).collect();
+        let (mut ha, mut hb) = (vec![[0.0; 3]; 60], vec![[0.0; 3]; 60]);
+        a.apply(&m, &mut ha, None);
+        b.apply(&m, &mut hb, None);
+        assert_eq!(ha, hb);
+        // against the direct sum
+        let idx = |i: usize| [(i % 5) as f64, ((i / 5) % 4) as f64, (i / 20) as f64];
+        for i in [0usize, 17, 59] {
+            let mut h = [0.0; 3];
+            for (j, mj) in m.iter().enumerate() {
+                let (pi, pj) = (idx(i), idx(j));
+                let t = cuboid::demag_tensor(std::array::from_fn(|d| (pi[d] - pj[d]) * lat.spacing[d]), half);
+                h[0] += t[0] * mj[0] + t[3] * mj[1] + t[4] * mj[2];
+                h[1] += t[3] * mj[0] + t[1] * mj[1] + t[5] * mj[2];
+                h[2] += t[4] * mj[0] + t[5] * mj[1] + t[2] * mj[2];
+            }
+            for d in 0..3 {
+                assert!((h[d] - ha[i][d]).abs() < 1e-12 * (1.0 + h[d].abs()), "{i} {d}: {} vs {}", h[d], ha[i][d]);
+            }
         }
     }
 }
