@@ -76,6 +76,38 @@ def test_checkpoint_continues_bit_for_bit(tmp_path):
     assert np.array_equal(a.pressure, b.pressure)
 
 
+def test_reused_multigrid_gives_the_same_flow_and_resumes_bit_for_bit(tmp_path):
+    # "amg:3": the hierarchy built at steps 0, 3, 6, ... and reused in between (rows matched
+    # by particle). Same pressure equation to 1e-10, so after 7 steps the positions agree with
+    # Jacobi's to the solves' tolerance (1e-9 of the column's height) in fewer products; a run
+    # resumed from a checkpoint at step 6 (a multiple of 3) continues bit for bit
+    from ferrox.validation.fluid import dam_break_setup
+
+    def make(pc):
+        fluid, walls, h = dam_break_setup(0.05, 12, 6)
+        return fx.FluidSimulation(fluid, walls, spacing=h, dt=2e-4, pressure_tolerance=1e-10, pressure_preconditioner=pc)
+
+    j = make("jacobi")
+    j.run(steps=7)
+    a = make("amg:3")
+    a.run(steps=6)
+    a.save_checkpoint(tmp_path / "c.npz")
+    a.run(steps=1)
+    assert a.last_report()["pressure_fallback"] is False
+    assert np.abs(a.positions - j.positions).max() < 1e-9 * 0.1
+    assert a.timings()["pressure_iterations"] < j.timings()["pressure_iterations"] / 2
+    a.run(steps=3)
+    b = make("amg:3")
+    b.load_checkpoint(tmp_path / "c.npz")
+    b.run(steps=4)
+    assert b.step == a.step == 10
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.pressure, b.pressure)
+    for bad in ("amg:1", "amg:x", "amg:", "ilu"):
+        with pytest.raises(ValueError, match="pressure_preconditioner"):
+            make(bad)
+
+
 def test_instability_stops_with_the_last_good_state():
     # a time step far beyond the CFL limit for a fast jet: particles leave the bounds
     x = fx.fluid_block(LO, HI, H)

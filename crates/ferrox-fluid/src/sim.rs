@@ -80,6 +80,19 @@ pub enum PressurePreconditioner {
     #[default]
     Jacobi,
     Amg,
+    /// The multigrid hierarchy built at steps that are multiples of `k` (and after a failed
+    /// solve) and reused in between as a fixed preconditioner of the current matrix: rows
+    /// are matched by particle, rows new since the build take Jacobi. A run resumed from a
+    /// checkpoint at a multiple of `k` continues bit for bit.
+    AmgReused(u64),
+}
+
+/// A multigrid hierarchy kept between steps ([`PressurePreconditioner::AmgReused`]).
+struct AmgCache {
+    amg: Amg,
+    /// Hierarchy row of each particle (`u32::MAX`: not an unknown when it was built).
+    row_of: Vec<u32>,
+    rows: usize,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -322,6 +335,7 @@ pub struct FluidSim {
     pub neighbours: NeighbourCache,
     /// The last step's stencils, whose arrays the next step refills.
     stencil_buffers: Stencils,
+    amg_cache: Option<AmgCache>,
 }
 
 impl FluidSim {
@@ -386,6 +400,7 @@ impl FluidSim {
             total_pressure_iterations: 0,
             neighbours: NeighbourCache::new(NEIGHBOUR_SKIN),
             stencil_buffers: Stencils::default(),
+            amg_cache: None,
         })
     }
 
@@ -999,6 +1014,61 @@ impl FluidSim {
             // so the preconditioner never decides whether a step succeeds
             let solved = match prm.pressure_preconditioner {
                 PressurePreconditioner::Jacobi => bicgstab_l(&a, &b, &mut psol, &prm.pressure),
+                PressurePreconditioner::AmgReused(every) => {
+                    let start = psol.clone();
+                    let pid: Vec<u32> = kept.iter().map(|&k| unknowns[k] as u32).collect();
+                    let due = every <= 1 || self.step % every == 0 || self.amg_cache.is_none();
+                    let mut out = None;
+                    if !due {
+                        let c = self.amg_cache.as_ref().expect("checked");
+                        let dinv: Vec<f64> = a.diagonal().iter().map(|d| 1.0 / d).collect();
+                        let pre = |v: &[f64], z: &mut [f64]| {
+                            let mut vh = vec![0.0; c.rows];
+                            for (q, &p) in pid.iter().enumerate() {
+                                let h = c.row_of.get(p as usize).copied().unwrap_or(u32::MAX);
+                                if h != u32::MAX {
+                                    vh[h as usize] = v[q];
+                                }
+                            }
+                            let mut zh = vec![0.0; c.rows];
+                            c.amg.apply(&vh, &mut zh);
+                            for (q, &p) in pid.iter().enumerate() {
+                                let h = c.row_of.get(p as usize).copied().unwrap_or(u32::MAX);
+                                z[q] = if h != u32::MAX { zh[h as usize] } else { v[q] * dinv[q] };
+                            }
+                        };
+                        match bicgstab_l_with(&a, &b, &mut psol, &prm.pressure, &pre) {
+                            Ok(r) => out = Some(Ok(r)),
+                            Err(_) => psol.copy_from_slice(&start),
+                        }
+                    }
+                    match out {
+                        Some(r) => r,
+                        None => {
+                            let fresh = Amg::new(&a, &AmgOptions::default());
+                            let r = match &fresh {
+                                Ok(amg) => bicgstab_l_with(&a, &b, &mut psol, &prm.pressure, &|v: &[f64], z: &mut [f64]| amg.apply(v, z)),
+                                Err(e) => Err(e.clone()),
+                            };
+                            match (fresh, r) {
+                                (Ok(amg), Ok(r)) => {
+                                    let mut row_of = vec![u32::MAX; n_real];
+                                    for (q, &p) in pid.iter().enumerate() {
+                                        row_of[p as usize] = q as u32;
+                                    }
+                                    self.amg_cache = Some(AmgCache { amg, row_of, rows: pid.len() });
+                                    Ok(r)
+                                }
+                                _ => {
+                                    self.amg_cache = None;
+                                    rep.pressure_fallback = true;
+                                    psol.copy_from_slice(&start);
+                                    bicgstab_l(&a, &b, &mut psol, &prm.pressure)
+                                }
+                            }
+                        }
+                    }
+                }
                 PressurePreconditioner::Amg => {
                     let start = psol.clone();
                     let amg = Amg::new(&a, &AmgOptions::default());

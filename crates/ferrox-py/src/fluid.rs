@@ -54,7 +54,10 @@ impl FluidSim {
         let pressure_preconditioner = match pressure_preconditioner {
             "jacobi" => fl::PressurePreconditioner::Jacobi,
             "amg" => fl::PressurePreconditioner::Amg,
-            other => return Err(PyValueError::new_err(format!("invalid pressure_preconditioner = {other:?}: 'jacobi' or 'amg'"))),
+            other => match other.strip_prefix("amg:").and_then(|k| k.parse::<u64>().ok()) {
+                Some(k) if k >= 2 => fl::PressurePreconditioner::AmgReused(k),
+                _ => return Err(PyValueError::new_err(format!("invalid pressure_preconditioner = {other:?}: 'jacobi', 'amg' or 'amg:K' (K >= 2: the hierarchy rebuilt every K steps)"))),
+            },
         };
         let x = rows3("positions", &positions)?;
         let u = rows3("velocities", &velocities)?;
