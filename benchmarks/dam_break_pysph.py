@@ -13,6 +13,7 @@ PySPH's compile step (first run of a configuration, cached in its HOME) is done 
 run and not timed.
 
     python benchmarks/dam_break_pysph.py [--sizes 10,20] [--width 0.4] [--repeats 3] [--threads 1,2] [--out NAME]
+                                         [--preconditioner jacobi|amg|amg:K]
 
 Writes benchmarks/results/NAME.{json,md} (default dam_break_pysph). docs/benchmarks.md used
 `--sizes 10 --repeats 3` and `--sizes 20 --repeats 1 --threads 2 --out dam_break_pysph_20`
@@ -64,10 +65,11 @@ import json, math, sys, time
 import numpy as np
 import ferrox as fx
 from ferrox.validation.fluid import dam_break_setup
-n_per_a, width, t_end, out = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
+n_per_a, width, t_end, out, pre = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), sys.argv[4], sys.argv[5]
 a, g = 0.05715, 9.81
 fluid, walls, h = dam_break_setup(a, n_per_a, width)
-sim = fx.FluidSimulation(fluid, walls, spacing=h, density=1000.0, viscosity=1e-3, dt="adaptive", cfl=0.2, dt_max=1e-3)
+sim = fx.FluidSimulation(fluid, walls, spacing=h, density=1000.0, viscosity=1e-3, dt="adaptive", cfl=0.2, dt_max=1e-3,
+                         pressure_preconditioner=pre)
 scale = math.sqrt(2 * g / a)
 snaps, Ts, failure = {"x0": np.array(sim.positions)}, [0.0], None
 t0 = time.perf_counter()
@@ -102,12 +104,12 @@ def errors(T, Z, t_end):
     return MARTIN_MOYCE_T[sel].tolist(), (ours / MARTIN_MOYCE_Z[sel] - 1).tolist()
 
 
-def run_ferrox(n, width, t_end, threads, tmp):
-    out = os.path.join(tmp, f"ferrox_{n}_{threads}.npz")
+def run_ferrox(n, width, t_end, threads, tmp, preconditioner="jacobi"):
+    out = os.path.join(tmp, f"ferrox_{n}_{threads}_{preconditioner.replace(':', '')}.npz")
     env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
     t = time.perf_counter()
-    r = subprocess.run([sys.executable, "-c", FERROX_RUN, str(n), str(width), str(t_end), out], capture_output=True,
-                       text=True, env=env)
+    r = subprocess.run([sys.executable, "-c", FERROX_RUN, str(n), str(width), str(t_end), out, preconditioner],
+                       capture_output=True, text=True, env=env)
     total = time.perf_counter() - t
     if r.returncode != 0:
         raise RuntimeError(r.stderr[-2000:])
@@ -141,6 +143,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--out", default="dam_break_pysph", help="results name (benchmarks/results/NAME.json/.md)")
+    ap.add_argument("--preconditioner", default="jacobi", help="ferrox's pressure preconditioner: jacobi, amg or amg:K")
     a = ap.parse_args()
     py = pysph_python()
     PYSPH_HOME.mkdir(parents=True, exist_ok=True)
@@ -153,13 +156,13 @@ def main():
                 res = {"ferrox": [], "pysph": []}
                 files = {}
                 for _ in range(a.repeats):  # alternate, so load drifts hit both alike
-                    info, f = run_ferrox(n, width, a.t_end, threads, tmp)
+                    info, f = run_ferrox(n, width, a.t_end, threads, tmp, a.preconditioner)
                     res["ferrox"].append(info)
                     files["ferrox"] = f
                     info, f = run_pysph(py, n, width, a.t_end, threads, tmp)
                     res["pysph"].append(info)
                     files["pysph"] = f
-                row = {"n_per_a": n, "width": width, "threads": threads, "t_end": a.t_end,
+                row = {"n_per_a": n, "width": width, "threads": threads, "t_end": a.t_end, "preconditioner": a.preconditioner,
                        "fluid": res["ferrox"][0]["fluid"], "walls": res["ferrox"][0]["walls"]}
                 for impl in ("ferrox", "pysph"):
                     T, Z = fronts(files[impl])
