@@ -276,11 +276,44 @@ impl PartialCellFft {
         let centres: Vec<[f64; 3]> = (0..n).map(|l| el.centers[global(l)]).collect();
         let cl = CellList::build(&centres, radius);
         let r2 = radius * radius;
-        let rows: Vec<(Vec<u32>, Vec<[f64; 6]>)> = (0..n)
+        // a full cell pairs only with partial boxes: it searches their own cell list (the
+        // same pairs, without scanning the full cells around it)
+        let part = &centres[nf..];
+        let cl_part = CellList::build(part, radius);
+        let lists: Vec<Vec<u32>> = (0..n)
             .into_par_iter()
             .map(|i| {
+                if i < nf {
+                    let mut js = near_sorted(&cl_part, part, centres[i], r2, |_| true);
+                    js.iter_mut().for_each(|j| *j += nf as u32);
+                    js
+                } else {
+                    near_sorted(&cl, &centres, centres[i], r2, |_| true)
+                }
+            })
+            .collect();
+        // the corrections' memory, refused before it is allocated (an allocation failure
+        // would abort the process instead of raising an error)
+        let pairs: usize = lists.iter().map(|l| l.len()).sum();
+        let need = pairs as u64 * (std::mem::size_of::<[f64; 6]>() + std::mem::size_of::<u32>()) as u64;
+        if let Some(avail) = crate::system::available_memory() {
+            if need > avail / 2 {
+                return Err(FerroxError::invalid(
+                    "partial_cells.near",
+                    opts.near,
+                    format!(
+                        "a near radius whose {pairs} corrected pairs fit in memory: they need {:.1} GB of the {:.1} GB available (lower near, or coarser voxels)",
+                        need as f64 / 1e9,
+                        avail as f64 / 1e9
+                    ),
+                ));
+            }
+        }
+        let rows: Vec<(Vec<u32>, Vec<[f64; 6]>)> = lists
+            .into_par_iter()
+            .enumerate()
+            .map(|(i, js)| {
                 let xi = centres[i];
-                let js = near_sorted(&cl, &centres, xi, r2, |j| i >= nf || j >= nf);
                 let m = 2 * s - 1;
                 let mut corr = vec![0.0; 3 * m];
                 let ts = js

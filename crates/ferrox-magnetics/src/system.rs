@@ -493,7 +493,7 @@ pub struct FftGmresSolver;
 
 /// Bytes of memory available to this process, from /proc/meminfo (`MemAvailable`); `None`
 /// where that cannot be read.
-fn available_memory() -> Option<u64> {
+pub(crate) fn available_memory() -> Option<u64> {
     let text = std::fs::read_to_string("/proc/meminfo").ok()?;
     let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
