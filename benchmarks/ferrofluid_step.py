@@ -6,6 +6,7 @@ the steps after the first. From the per-step times: the full dome's 5000 steps a
 parameter study's 12 x 2500 steps, and how the study divides across Dask workers.
 
     python benchmarks/ferrofluid_step.py [--spacings 1e-3,5e-4] [--steps 4] [--grouping smooth]
+                                         [--set fluid.radius_factor=2.6 --out NAME]
 
 Writes benchmarks/results/ferrofluid_step.json and .md (ferrofluid_step_smooth.* with
 ``--grouping smooth``: the magnetic solve's voxels filled by trilinear weights).
@@ -27,13 +28,13 @@ from each_in_process import run_each  # noqa: E402
 ROOT = HERE.parent
 
 
-def one(spacing: float, steps: int, grouping: str = "bin") -> dict:
+def one(spacing: float, steps: int, grouping: str = "bin", sets: list[str] | None = None) -> dict:
     import numpy as np
 
     from ferrox.config import load_case
     from ferrox.fluidcase import _simulation, build
     case = load_case(ROOT / "cases" / "ferrofluid_dome.toml", [f"fluid.spacing={spacing}", "run.dt=2e-5",
-                                                               f"magnetics.grouping={grouping}"])
+                                                               f"magnetics.grouping={grouping}", *(sets or [])])
     t = time.perf_counter()
     x, w, v = build(case)
     sim = _simulation(case, x, w, v)
@@ -55,7 +56,7 @@ def one(spacing: float, steps: int, grouping: str = "bin") -> dict:
         last, mlast = now, mnow
     med = lambda v: float(np.median(v[1:] if len(v) > 1 else v))  # noqa: E731
     ms = sim.magnetic_stats()
-    return {"spacing_m": spacing, "grouping": grouping, "fluid": len(x), "walls": len(w), "voxels": ms["elements"],
+    return {"spacing_m": spacing, "grouping": grouping, "set": sets or [], "radius_factor": case.fluid.radius_factor, "fluid": len(x), "walls": len(w), "voxels": ms["elements"],
             "gmres_iterations": ms["iterations"], "setup_s": setup, "steps": steps, "s_per_step": med(per),
             **{f"{k}_s": med([s[k] for s in split]) for k in keys + ["magnetic_solve", "force"]},
             "pressure_iterations": med([s["its"] for s in split]),
@@ -69,14 +70,17 @@ def main():
     ap.add_argument("--steps", type=int, default=4)
     ap.add_argument("--one", type=float, default=None)
     ap.add_argument("--grouping", choices=["bin", "smooth"], default="bin")
+    ap.add_argument("--set", action="append", default=[], help="a case override KEY=VALUE (repeatable), "
+                    "e.g. fluid.radius_factor=2.6")
+    ap.add_argument("--out", default=None, help="results file name (without suffix)")
     a = ap.parse_args()
     if a.one is not None:
-        print(json.dumps(one(a.one, a.steps, a.grouping)))
+        print(json.dumps(one(a.one, a.steps, a.grouping, a.set)))
         return
-    rows = run_each(__file__, a.spacings.split(","), a.steps, "spacing_m", ["--grouping", a.grouping])
+    rows = run_each(__file__, a.spacings.split(","), a.steps, "spacing_m", ["--grouping", a.grouping, *[f"--set={v}" for v in a.set]])
     res = HERE / "results"
     res.mkdir(exist_ok=True)
-    name = "ferrofluid_step" + ("" if a.grouping == "bin" else "_smooth")
+    name = a.out or ("ferrofluid_step" + ("" if a.grouping == "bin" else "_smooth"))
     (res / f"{name}.json").write_text(json.dumps(rows, indent=1))
     lines = ["| spacing | fluid | walls | voxels | s/step | stencils | surface | assembly | pressure solve | update | "
              "magnetic solve | force | peak RSS | dome 5000 steps | study 12 x 2500 steps |",

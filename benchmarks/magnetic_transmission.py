@@ -24,9 +24,15 @@ charges, and P then overshoots by ~chi there). Rows, per n:
 - `Q1 cells exact`: the space that misses face charges;
 - `Q1/2, 1 V-cycle`: P with the inner solve replaced by one V-cycle of a geometric multigrid
   (Galerkin coarse operators, trilinear transfer, Chebyshev(2) on the diagonal);
-- `Q1/2, 1 AMG V`: the same with PyAMG's smoothed aggregation (only when pyamg is installed).
+- `Q1/2, 1 AMG V`: the same with PyAMG's smoothed aggregation (only when pyamg is installed);
+- `Q1/2, k line+patch V`: the inner solve replaced by k V-cycles of a geometric multigrid whose
+  smoother relaxes the near-kernel of the mean-gradient penalty: multiplicative Schwarz over
+  vertex patches (the 3^3 nodes around every even node, 27 colours so that blocks of one colour
+  do not couple) and over lines of nodes along each lattice direction (9 colours per
+  direction), exact solves per block; coarse grids only while the body's faces fall on coarse
+  nodes (`aligned_levels`); also its contraction per cycle on S (`--rates`).
 
-    python benchmarks/magnetic_transmission.py [--sizes 4,6,8,10] [--chi 999] [--pad 2]
+    python benchmarks/magnetic_transmission.py [--sizes 4,6,8,10] [--chi 999] [--pad 2] [--cycles 1,2,4]
 
 CG to a relative residual 1e-8, right-hand side a uniform field along z plus a fixed random
 part. Independent of the Rust solver except for the cuboid tensor (`magnetic_spectrum.py`).
@@ -192,25 +198,142 @@ def geometric_vcycle(S, nn):
     return vc
 
 
+def _nodes(m):
+    """Coordinates (i0, i1, i2) of the m^3 nodes, node index i0 + m i1 + m^2 i2."""
+    k = np.arange(m ** 3)
+    return np.stack([k % m, (k // m) % m, k // (m * m)], 1)
+
+
+def _blocks_smoother(a, groups):
+    """Multiplicative Schwarz over groups of nodes; each group is a union of blocks that do
+    not couple through `a`, solved exactly at once. Returns (forward sweep, backward sweep):
+    the pair used as pre- and post-smoother keeps the V-cycle symmetric."""
+    steps = [(g, spl.splu(a[g][:, g].tocsc()), a[g].tocsr()) for g in groups if len(g)]
+
+    def sweep(b, x, order):
+        for i in order:
+            g, lu, rows = steps[i]
+            x[g] += lu.solve(b[g] - rows @ x)
+        return x
+    fwd = list(range(len(steps)))
+    return (lambda b, x: sweep(b, x, fwd)), (lambda b, x: sweep(b, x, fwd[::-1]))
+
+
+def line_patch_smoother(a, m):
+    """Vertex patches (nodes within one of an even node on every axis; centres coloured by
+    (centre / 2) mod 3 per axis) then lines along each axis (coloured by the other two
+    coordinates mod 3). The operators here couple nodes at most two apart on each axis, so
+    blocks of one colour are independent."""
+    c = _nodes(m)
+    groups = []
+    for col in np.ndindex(3, 3, 3):
+        ok = np.ones(m ** 3, bool)
+        for ax in range(3):
+            near = np.zeros(m ** 3, bool)
+            for d in (-1, 0, 1):
+                q = c[:, ax] + d
+                near |= (q >= 0) & (q < m) & (q % 2 == 0) & ((q // 2) % 3 == col[ax])
+            ok &= near
+        groups.append(np.nonzero(ok)[0])
+    for d in range(3):
+        o = [q for q in range(3) if q != d]
+        lab = (c[:, o[0]] % 3) * 3 + c[:, o[1]] % 3
+        groups += [np.nonzero(lab == v)[0] for v in range(9)]
+    return _blocks_smoother(a, groups)
+
+
+def aligned_levels(n, pad, nn):
+    """Coarsenings (by 2, of the half-cell node grid) that keep the body's faces on nodes."""
+    lv, step = 0, 1
+    while (2 * pad) % (2 * step) == 0 and (2 * (pad + n)) % (2 * step) == 0 and ((nn - 1) // step) % 2 == 0 \
+            and (nn - 1) // step > 4:
+        lv, step = lv + 1, 2 * step
+    return lv
+
+
+def line_patch_vcycle(S, nn, levels_max):
+    """One V-cycle with `line_patch_smoother`, trilinear transfer, Galerkin coarse operators,
+    `levels_max` coarsenings, LU on the coarsest grid."""
+    levels = []
+    a, m = S, nn
+    while len(levels) < levels_max:
+        k = (m - 1) // 2
+        p1 = sp.lil_matrix((m, k + 1))
+        for i in range(m):
+            if i % 2 == 0:
+                p1[i, i // 2] = 1.0
+            else:
+                p1[i, i // 2] = p1[i, i // 2 + 1] = 0.5
+        p = sp.kron(sp.kron(p1.tocsr(), p1.tocsr()), p1.tocsr()).tocsr()
+        levels.append((a, p, *line_patch_smoother(a, m)))
+        a, m = (p.T @ a @ p).tocsr(), k + 1
+    coarse = spl.splu(a.tocsc())
+
+    def vc(b, lev=0):
+        if lev == len(levels):
+            return coarse.solve(b)
+        a, p, pre, post = levels[lev]
+        x = pre(b, np.zeros_like(b))
+        x = x + p @ vc(p.T @ (b - a @ x), lev + 1)
+        return post(b, x)
+    return vc
+
+
+def cycles(S, vc, k):
+    """k V-cycles as a stationary iteration from zero (a fixed symmetric operator)."""
+    def f(b):
+        x = vc(b)
+        for _ in range(k - 1):
+            x = x + vc(b - S @ x)
+        return x
+    return f
+
+
+def contraction(S, vc, its=6):
+    """Residual reduction per V-cycle on S (geometric mean over `its` cycles, random rhs)."""
+    b = np.random.default_rng(1).standard_normal(S.shape[0])
+    x = np.zeros_like(b)
+    for _ in range(its):
+        x = x + vc(b - S @ x)
+    return (np.linalg.norm(b - S @ x) / np.linalg.norm(b)) ** (1.0 / its)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="4,6,8,10")
     ap.add_argument("--chi", type=float, default=999.0)
     ap.add_argument("--pad", type=int, default=2, help="cells of air between the body and the Dirichlet box")
+    ap.add_argument("--cycles", default="1,2,4", help="V-cycles per inner solve of the line+patch multigrid")
+    ap.add_argument("--only-line-patch", action="store_true", help="skip the exact and the earlier V-cycle columns")
     a = ap.parse_args()
+    ks = [int(v) for v in a.cycles.split(",")]
     chi = a.chi
     try:
         import pyamg
     except ImportError:
         pyamg = None
     print(f"chi {chi:g}, pad {a.pad} cells, CG to 1e-8")
-    print("| n | C | Q1/2 exact (lmax) | Q2 exact (lmax) | Q1 cells exact (lmax) | Q1/2, 1 V-cycle | Q1/2, 1 AMG V | LU time Q1/2 [s] |")
-    print("|---|---|---|---|---|---|---|---|")
+    lp = " | ".join(f"Q1/2, {k} line+patch V" for k in ks)
+    if a.only_line_patch:
+        print(f"| n | C | {lp} | contraction per V | levels |")
+        print("|---|---|" + "---|" * (len(ks) + 2))
+    else:
+        print("| n | C | Q1/2 exact (lmax) | Q2 exact (lmax) | Q1 cells exact (lmax) | Q1/2, 1 V-cycle | Q1/2, 1 AMG V | "
+              f"LU time Q1/2 [s] | {lp} | contraction per V |")
+        print("|---|---|---|---|---|---|---|---|" + "---|" * (len(ks) + 1))
     for n in (int(s) for s in a.sizes.split(",")):
         k = kernel(n)
         A = fft_operator(n, k, chi)
         rhs = np.tile([0.0, 0.0, 1.0], n ** 3) + 0.3 * np.random.default_rng(0).standard_normal(3 * n ** 3)
         row = [str(pcg(A, rhs, circulant_inverse(n, k, 1.0 / chi)))]
+        if a.only_line_patch:
+            S, B, nn = transmission_system(n, a.pad, "q1half", chi)
+            lv = aligned_levels(n, a.pad, nn)
+            vc = line_patch_vcycle(S, nn, lv)
+            row += [str(pcg(A, rhs, preconditioner(B, chi, cycles(S, vc, kk)))) for kk in ks]
+            row += [f"{contraction(S, vc):.3f}", str(lv)]
+            print(f"| {n} | " + " | ".join(row) + " |", flush=True)
+            continue
         t_lu = 0.0
         for space in ("q1half", "q2", "q1"):
             S, B, nn = transmission_system(n, a.pad, space, chi)
@@ -233,6 +356,9 @@ def main():
         else:
             row.append("(pyamg not installed)")
         row.append(f"{t_lu:.1f}")
+        vc = line_patch_vcycle(S_half, nn_half, aligned_levels(n, a.pad, nn_half))
+        row += [str(pcg(A, rhs, preconditioner(B_half, chi, cycles(S_half, vc, kk)))) for kk in ks]
+        row.append(f"{contraction(S_half, vc):.3f}")
         print(f"| {n} | " + " | ".join(row) + " |", flush=True)
 
 
