@@ -66,6 +66,22 @@ def test_resume_continues_bit_for_bit(tmp_path):
     assert np.array_equal(a.point_data["pressure_Pa"], b.point_data["pressure_Pa"])
 
 
+def test_progress_lines_do_not_change_the_run(tmp_path, monkeypatch):
+    # progress lines come every PROGRESS_SECONDS of wall time, the steps run in chunks sized
+    # to that; with a tiny interval (a chunk of one step, a line after each) the run is the
+    # one without progress, bit for bit
+    import ferrox.fluidcase as fc
+    from ferrox.config import load_case
+    case = load_case(ROOT / "cases" / "dam_break.toml", ["run.t_end=0.01", "run.output_every=0.005"])
+    quiet = fc.run_fluid_case(case, tmp_path / "quiet", echo=lambda m: None, progress=False)
+    monkeypatch.setattr(fc, "PROGRESS_SECONDS", 1e-9)
+    said = []
+    chatty = fc.run_fluid_case(case, tmp_path / "chatty", echo=said.append, progress=True)
+    assert quiet["status"] == chatty["status"] == "complete" and quiet["steps"] == chatty["steps"]
+    assert sum("ETA" in m for m in said) >= quiet["steps"] - 2  # a line after (nearly) every step
+    assert (tmp_path / "quiet" / "series.csv").read_text() == (tmp_path / "chatty" / "series.csv").read_text()
+
+
 @pytest.mark.parametrize("override, field", [
     ("geometry.column_width=null", "column_width"),
     ("fluid.spacing=-1", "spacing"),

@@ -314,6 +314,10 @@ def section_image(path: Path, case: FluidCase, sim: fl.FluidSimulation, title: s
     return _save(fig, path)
 
 
+#: The longest a long run goes without a progress line [s].
+PROGRESS_SECONDS = 20.0
+
+
 def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, resume=False,
                    stop_after: int | None = None) -> dict:
     """Runs a fluid case into ``out`` (continuing from ``out/checkpoint.npz`` with ``resume``,
@@ -352,12 +356,30 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
         sim.save_checkpoint(ck, {"rows": rows, "pvd": pvd, "k_out": k_out})
 
     status, cause = "complete", ""
+    # a progress line at least every PROGRESS_SECONDS of wall time: the steps run in chunks
+    # sized from the measured time per step (a run's result does not depend on the chunks)
+    chunk, last_echo = 1, time.perf_counter()
+
+    def show_progress():
+        el = time.perf_counter() - t0
+        rate = el / max(sim.time - time0, 1e-300)  # wall seconds per simulated second
+        echo(f"  t = {sim.time:.5g} / {r.t_end:g} s, step {sim.step}, {el:.0f} s, "
+             f"ETA {max(r.t_end - sim.time, 0.0) * rate:.0f} s")
+
     while sim.time < r.t_end * (1 - 1e-12):
         target = min(r.t_end, (math.floor(sim.time / r.output_every + 1e-9) + 1) * r.output_every)
         while sim.time < target * (1 - 1e-12):
             before = sim.step
             try:
-                sim.run(steps=r.checkpoint_every - since_ck, until=target)
+                t_chunk = time.perf_counter()
+                sim.run(steps=min(r.checkpoint_every - since_ck, chunk) if progress else r.checkpoint_every - since_ck,
+                        until=target)
+                if progress:
+                    per_step = (time.perf_counter() - t_chunk) / max(sim.step - before, 1)
+                    chunk = max(1, int(PROGRESS_SECONDS / 2 / max(per_step, 1e-9)))
+                    if time.perf_counter() - last_echo >= PROGRESS_SECONDS and sim.time < target * (1 - 1e-12):
+                        show_progress()
+                        last_echo = time.perf_counter()
             except fl.SolverError as e:
                 # the simulation holds its last good state: keep it on disk, then report
                 checkpoint()
@@ -395,10 +417,8 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
                     log(f"stopped after {sim.step - step0} steps (checkpoint written)")
                     return {"status": "interrupted"}
         if progress:
-            el = time.perf_counter() - t0
-            rate = el / max(sim.time - time0, 1e-300)  # wall seconds per simulated second
-            echo(f"  t = {sim.time:.5g} / {r.t_end:g} s, step {sim.step}, {el:.0f} s, "
-                 f"ETA {max(r.t_end - sim.time, 0.0) * rate:.0f} s")
+            show_progress()
+            last_echo = time.perf_counter()
     write_csv(out / "series.csv", {k: np.array([row[k] for row in rows]) for k in rows[0]})
     write_text(out / "fluid.pvd", '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n'
                + "".join(f'<DataSet timestep="{t:.9g}" file="{f}"/>\n' for t, f in pvd) + "</Collection>\n</VTKFile>\n")

@@ -37,20 +37,40 @@ impl CsrMatrix {
     }
 }
 
-/// `y = A x` for CSR arrays of `y.len()` rows (square or not): rows in parallel, each summed in
-/// stored order, so the result does not depend on the thread count.
+/// `y = A x` for CSR arrays of `y.len()` rows (square or not): rows in parallel, each summed
+/// by [`row_dot`], so the result does not depend on the thread count.
 pub(crate) fn rows_matvec(row_ptr: &[usize], col: &[u32], val: &[f64], x: &[f64], y: &mut [f64]) {
     y.par_chunks_mut(CHUNK).enumerate().for_each(|(c, ys)| {
         let r0 = c * CHUNK;
         for (k, yi) in ys.iter_mut().enumerate() {
             let r = r0 + k;
-            let mut s = 0.0;
-            for p in row_ptr[r]..row_ptr[r + 1] {
-                s += val[p] * x[col[p] as usize];
-            }
-            *yi = s;
+            let (a, b) = (row_ptr[r], row_ptr[r + 1]);
+            *yi = row_dot(&val[a..b], &col[a..b], x);
         }
     });
+}
+
+/// One row's sum `sum_p val[p] x[col[p]]` in four interleaved partial sums (entries 4q + l
+/// into sum l), combined as (s0 + s1) + (s2 + s3), then the last `len % 4` entries in order.
+/// One running sum made every row a chain of dependent additions (~4 cycles each, ~125 per
+/// row of the meshfree Laplacian), slower than the memory the product streams; four chains
+/// overlap. The order is fixed, so the result is deterministic.
+#[inline]
+pub fn row_dot(val: &[f64], col: &[u32], x: &[f64]) -> f64 {
+    debug_assert_eq!(val.len(), col.len());
+    let mut s = [0.0f64; 4];
+    let (v4, vt) = val.split_at(val.len() & !3);
+    let (c4, ct) = col.split_at(v4.len());
+    for (v, c) in v4.chunks_exact(4).zip(c4.chunks_exact(4)) {
+        for l in 0..4 {
+            s[l] += v[l] * x[c[l] as usize];
+        }
+    }
+    let mut t = (s[0] + s[1]) + (s[2] + s[3]);
+    for (v, c) in vt.iter().zip(ct) {
+        t += v * x[*c as usize];
+    }
+    t
 }
 
 /// The diagonal of CSR arrays (duplicates summed; 0 where a row has none).

@@ -88,6 +88,14 @@ pub struct Stencils {
     pub order: Vec<u8>,
     /// Per particle: the Laplacian is the MPS fallback.
     pub mps_laplacian: Vec<bool>,
+    /// Per particle with a fit: the linear fit's 3 x 3 normal matrix (coordinates scaled by
+    /// R; lower triangle), the quadratic fit's first-order block, kept so that the linear
+    /// gradients (`linear_gradient` and the like) do not sum it again. The same sums in the
+    /// same order as [`Stencils::linear_fit_factor`] would take, so the results are those of
+    /// summing it again, bit for bit.
+    lin: Vec<[[f64; 3]; 3]>,
+    /// Whether `lin[i]` holds particle i's matrix (the particles with `needs`).
+    has_lin: Vec<bool>,
 }
 
 /// The skin of the fluid's neighbour candidates, as a fraction of the influence radius: the
@@ -255,10 +263,11 @@ fn chol_solve<const N: usize>(l: &[[f64; N]; N], m: usize, b: &mut [f64; N]) {
     }
 }
 
-ferrox_core::with_best_simd!(fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]) -> u8 = fit_one_inner);
+ferrox_core::with_best_simd!(fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64], lin: &mut [[f64; 3]; 3]) -> u8 = fit_one_inner);
 
 /// Computes the coefficients for one particle from relative positions `rel` (already divided
-/// by R) and weights `w`. Writes into `grad` / `lap` (length = rel.len()) and returns the order.
+/// by R) and weights `w`. Writes into `grad` / `lap` (length = rel.len()) and the linear fit's
+/// normal matrix into `lin`, and returns the order.
 ///
 /// The constant of the 10-term basis is pinned to the particle's own value (the fit passes
 /// through f_i), so the 9 remaining coefficients are fitted to the differences f_j - f_i
@@ -269,7 +278,7 @@ ferrox_core::with_best_simd!(fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f6
 /// BiCGStab(2) needed 400-700 products per step and the run blew up at T = 0.9; pinned, 60-70
 /// products and a stable run.
 #[inline(always)]
-fn fit_one_inner(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]) -> u8 {
+fn fit_one_inner(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64], lin: &mut [[f64; 3]; 3]) -> u8 {
     // The normal matrix's lower triangle, a[i][j] += (w_k p_i) p_j neighbour by neighbour,
     // with the rows padded to whole vectors (rows 0-3 to 4 entries, 4-7 to 8, row 8 to 12)
     // so that the compiler updates each row with vector arithmetic (the fit 2.5x faster than
@@ -305,6 +314,9 @@ fn fit_one_inner(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]
         }
     }
     let a = a9;
+    for i in 0..3 {
+        lin[i] = [a[i][0], a[i][1], a[i][2]];
+    }
     let mut l = a;
     if rel.len() >= MIN_QUADRATIC_NEIGHBOURS && cholesky(&mut l, 9) {
         // y_k = A^-1 e_k for x, y, z; y_L = A^-1 * 2 (e_xx + e_yy + e_zz)
@@ -484,9 +496,14 @@ impl Stencils {
         self.lap.truncate(ne);
         self.order.clear();
         self.order.resize(n, 0);
-        rows_mut(&mut self.grad, ptr).into_par_iter().zip(rows_mut(&mut self.lap, ptr)).zip(self.order.par_iter_mut()).enumerate().with_min_len(64).for_each_init(
+        self.lin.resize(n, [[0.0; 3]; 3]);
+        self.lin.truncate(n);
+        self.has_lin.clear();
+        self.has_lin.extend_from_slice(needs);
+        let rows = rows_mut(&mut self.grad, ptr).into_par_iter().zip(rows_mut(&mut self.lap, ptr)).zip(self.order.par_iter_mut().zip(self.lin.par_iter_mut()));
+        rows.enumerate().with_min_len(64).for_each_init(
             Vec::new,
-            |rel: &mut Vec<Vec3>, (i, ((g, l), o))| {
+            |rel: &mut Vec<Vec3>, (i, ((g, l), (o, lin)))| {
                 if !needs[i] {
                     g.iter_mut().for_each(|v| *v = [0.0; 3]);
                     l.iter_mut().for_each(|v| *v = 0.0);
@@ -498,7 +515,7 @@ impl Stencils {
                     let d = sub(x[j as usize], x[i]);
                     [d[0] / radius, d[1] / radius, d[2] / radius]
                 }));
-                *o = fit_one(rel, &w[rng.clone()], g, l);
+                *o = fit_one(rel, &w[rng.clone()], g, l, lin);
                 if *o == 2 {
                     // the centre coefficient is -sum(l): it must be negative and dominant
                     let centre: f64 = l.iter().sum::<f64>();
@@ -622,7 +639,13 @@ impl Stencils {
 
     /// Cholesky factor of the linear fit's 3 x 3 normal matrix at particle i (coordinates
     /// scaled by R); None when the fit is not determined.
+    ///
+    /// `x` must be the positions the stencils were built from (as for every operator here).
     fn linear_fit_factor(&self, x: &[Vec3], i: usize) -> Option<[[f64; 3]; 3]> {
+        if self.has_lin.get(i) == Some(&true) {
+            let mut a = self.lin[i];
+            return (self.range(i).len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a);
+        }
         let rad = self.radius;
         let mut a = [[0.0f64; 3]; 3];
         for k in self.range(i) {
@@ -752,6 +775,29 @@ mod tests {
             }
         }
         x
+    }
+
+    #[test]
+    fn kept_linear_fit_matrix_gives_the_summed_again_gradients_bit_for_bit() {
+        // the linear fits' normal matrices kept from the quadratic fit against summing them
+        // again over the neighbours (the only path before they were kept), on a jittered cloud
+        // with a free face (one-sided neighbourhoods) and particles without a stencil
+        let h = 1e-3;
+        let x = cloud(8, h, 0.5, 7);
+        let needs: Vec<bool> = (0..x.len()).map(|i| i % 5 != 0).collect();
+        let (st, _) = Stencils::build(&x, &needs, 3.1 * h, h);
+        let mut again = st.clone();
+        again.has_lin.iter_mut().for_each(|b| *b = false);
+        let f: Vec<f64> = x.iter().map(|p| (3e2 * p[0]).sin() + 1e3 * p[1] * p[2]).collect();
+        let u: Vec<Vec3> = x.iter().map(|p| [p[1], (2e2 * p[2]).cos(), p[0] * p[0] * 1e3]).collect();
+        let mut with_stencil = 0;
+        for i in 0..x.len() {
+            with_stencil += needs[i] as usize;
+            assert_eq!(st.linear_gradient(&x, i, &f), again.linear_gradient(&x, i, &f), "particle {i}");
+            assert_eq!(st.linear_vector_gradient(&x, i, &u), again.linear_vector_gradient(&x, i, &u), "particle {i}");
+            assert_eq!(st.linear_gradient_coefficients(&x, i), again.linear_gradient_coefficients(&x, i), "particle {i}");
+        }
+        assert!(with_stencil > 300);
     }
 
     #[test]
