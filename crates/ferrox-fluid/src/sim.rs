@@ -662,6 +662,10 @@ impl FluidSim {
                 })
                 .collect();
             (n_real..n).for_each(|g| dtau[g] = dtau[origin[g]]);
+            // which particles carry a dtau, one byte each: the scan below visits every fluid
+            // particle's neighbours, and reading the 80-byte options there cost a cache line
+            // per neighbour
+            let has_dtau: Vec<bool> = dtau.iter().map(Option::is_some).collect();
             let zero = [[0.0; 3]; 3];
             let extra: Vec<Vec3> = (0..n)
                 .into_par_iter()
@@ -670,7 +674,7 @@ impl FluidSim {
                     if !(i < n_real && fluid[i]) {
                         return [0.0; 3];
                     }
-                    let near = dtau[i].is_some() || st.range(i).any(|k| dtau[st.nbr[k] as usize].is_some());
+                    let near = has_dtau[i] || st.range(i).any(|k| has_dtau[st.nbr[k] as usize]);
                     if !near {
                         return [0.0; 3];
                     }
@@ -846,19 +850,33 @@ impl FluidSim {
                         }
                     }
                 } else if fluid[i] {
-                    rhs = rho / dt * st.divergence(i, &u_div) + rho * st.divergence(i, &acc_ext)
-                        - beta_n * rho / (dt * dt) * ((info.number_density[i] - self.n0) / self.n0 - COMPRESSION_TOLERANCE).max(0.0);
-                    for k in st.range(i) {
+                    // one pass over the neighbours for both divergences (each summed in the
+                    // order of `Stencils::divergence`) and the row; the row's Dirichlet terms
+                    // are taken off the right-hand side after it is formed, in list order
+                    let (mut div_u, mut div_a) = (0.0, 0.0);
+                    let (ui, ai) = (u_div[i], acc_ext[i]);
+                    row.extend(st.range(i).map(|k| {
                         let j = st.nbr[k] as usize;
-                        let c = st.lap[k];
+                        let gk = st.grad[k];
+                        div_u += dot(gk, sub(u_div[j], ui));
+                        div_a += dot(gk, sub(acc_ext[j], ai));
+                        (origin[j] as u32, st.lap[k])
+                    }));
+                    rhs = rho / dt * div_u + rho * div_a
+                        - beta_n * rho / (dt * dt) * ((info.number_density[i] - self.n0) / self.n0 - COMPRESSION_TOLERANCE).max(0.0);
+                    let mut kept = 0;
+                    for e in 0..row.len() {
+                        let (j, c) = row[e];
                         diag -= c;
-                        let j = origin[j];
+                        let j = j as usize;
                         if idx[j] != u32::MAX {
-                            row.push((idx[j], c));
+                            row[kept] = (idx[j], c);
+                            kept += 1;
                         } else {
                             rhs -= c * pfix[j];
                         }
                     }
+                    row.truncate(kept);
                 } else {
                     diag = 1.0;
                     let mut wsum = 0.0;
