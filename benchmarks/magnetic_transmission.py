@@ -153,6 +153,19 @@ def largest_eig(f, dim, its=40):
     return lam
 
 
+def trilinear_prolongation(m):
+    """Trilinear interpolation from the ((m - 1) / 2 + 1)^3 coarse nodes to the m^3 fine ones."""
+    k = (m - 1) // 2
+    p1 = sp.lil_matrix((m, k + 1))
+    for i in range(m):
+        if i % 2 == 0:
+            p1[i, i // 2] = 1.0
+        else:
+            p1[i, i // 2] = p1[i, i // 2 + 1] = 0.5
+    p1 = p1.tocsr()
+    return sp.kron(sp.kron(p1, p1), p1).tocsr()
+
+
 def geometric_vcycle(S, nn):
     """One V-cycle: trilinear transfer, Galerkin coarse operators, Chebyshev(2) smoothing on
     the diagonal over [lmax/30, 1.05 lmax], LU on the coarsest grid."""
@@ -160,13 +173,7 @@ def geometric_vcycle(S, nn):
     a, m = S, nn
     while m > 5 and (m - 1) % 2 == 0:
         k = (m - 1) // 2
-        p1 = sp.lil_matrix((m, k + 1))
-        for i in range(m):
-            if i % 2 == 0:
-                p1[i, i // 2] = 1.0
-            else:
-                p1[i, i // 2] = p1[i, i // 2 + 1] = 0.5
-        p = sp.kron(sp.kron(p1.tocsr(), p1.tocsr()), p1.tocsr()).tocsr()
+        p = trilinear_prolongation(m)
         dinv = 1.0 / a.diagonal()
         lmax = largest_eig(lambda v: dinv * (a @ v), a.shape[0], 15)
         levels.append((a, p, dinv, lmax))
@@ -258,13 +265,7 @@ def line_patch_vcycle(S, nn, levels_max):
     a, m = S, nn
     while len(levels) < levels_max:
         k = (m - 1) // 2
-        p1 = sp.lil_matrix((m, k + 1))
-        for i in range(m):
-            if i % 2 == 0:
-                p1[i, i // 2] = 1.0
-            else:
-                p1[i, i // 2] = p1[i, i // 2 + 1] = 0.5
-        p = sp.kron(sp.kron(p1.tocsr(), p1.tocsr()), p1.tocsr()).tocsr()
+        p = trilinear_prolongation(m)
         levels.append((a, p, *line_patch_smoother(a, m)))
         a, m = (p.T @ a @ p).tocsr(), k + 1
     coarse = spl.splu(a.tocsc())
