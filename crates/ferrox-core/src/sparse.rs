@@ -314,6 +314,32 @@ mod tests {
     }
 
     #[test]
+    fn row_sums_in_four_partial_sums_follow_their_stated_order() {
+        // rows of 0 to 9 entries (every remainder mod 4), against the same order written out:
+        // entries 4q + l into sum l, (s0 + s1) + (s2 + s3), then the tail in order; and within
+        // rounding of a plain sum
+        let x: Vec<f64> = (0..50).map(|i| (0.7 * i as f64).sin() * 10f64.powi(i % 5)).collect();
+        for len in 0..10usize {
+            let col: Vec<u32> = (0..len).map(|k| ((7 * k + 3 * len) % 50) as u32).collect();
+            let val: Vec<f64> = (0..len).map(|k| (1.3 * k as f64 + 0.2).cos()).collect();
+            let mut s = [0.0f64; 4];
+            let q = len / 4 * 4;
+            for k in 0..q {
+                s[k % 4] += val[k] * x[col[k] as usize];
+            }
+            let mut want = (s[0] + s[1]) + (s[2] + s[3]);
+            for k in q..len {
+                want += val[k] * x[col[k] as usize];
+            }
+            let got = row_dot(&val, &col, &x);
+            assert_eq!(got.to_bits(), want.to_bits(), "{len} entries");
+            let plain: f64 = (0..len).map(|k| val[k] * x[col[k] as usize]).sum();
+            let scale: f64 = (0..len).map(|k| (val[k] * x[col[k] as usize]).abs()).sum();
+            assert!((got - plain).abs() <= 1e-15 * scale.max(1e-300) * len as f64, "{len}: {got} vs {plain}");
+        }
+    }
+
+    #[test]
     fn warm_start_at_the_solution_takes_no_iterations() {
         let (a, b) = random_system(500, 3);
         let mut x = vec![0.0; a.n];
