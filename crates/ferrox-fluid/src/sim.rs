@@ -966,7 +966,7 @@ impl FluidSim {
                     let (row, r) = &rows[k];
                     if row.iter().all(|&(c, _)| !is_wall[c as usize]) {
                         let mut out: Vec<(u32, f64)> = row.iter().map(|&(c, v)| (ridx[c as usize], 0.0 + v)).collect();
-                        out.sort_unstable_by_key(|e| e.0);
+                        sort_row(&mut out);
                         if out.windows(2).all(|w| w[0].0 < w[1].0) {
                             return (out, *r);
                         }
@@ -1366,6 +1366,22 @@ impl FluidSim {
 }
 
 /// Rows (entries, right-hand side) as a CSR matrix and a right-hand side vector.
+/// Sorts a row's entries by column (columns distinct or not: the order sort_unstable gives
+/// for distinct keys; repeated keys end adjacent either way). A fluid row comes sorted but
+/// for its diagonal, appended last (the neighbours are listed by index, and the unknowns'
+/// numbering keeps that order): it is inserted in place, a binary search and a shift instead
+/// of a sort, which for 126 entries was ~8x slower (~1 us per row).
+fn sort_row(out: &mut [(u32, f64)]) {
+    let n = out.len();
+    if n > 1 && out[..n - 1].windows(2).all(|w| w[0].0 < w[1].0) {
+        let last = out[n - 1].0;
+        let p = out[..n - 1].partition_point(|e| e.0 < last);
+        out[p..].rotate_right(1);
+    } else {
+        out.sort_unstable_by_key(|e| e.0);
+    }
+}
+
 fn csr(rows: Vec<(Vec<(u32, f64)>, f64)>) -> (CsrMatrix, Vec<f64>) {
     let m = rows.len();
     let mut row_ptr = Vec::with_capacity(m + 1);
@@ -1386,4 +1402,44 @@ fn csr(rows: Vec<(Vec<(u32, f64)>, f64)>) -> (CsrMatrix, Vec<f64>) {
     });
     let b = rows.iter().map(|(_, r)| *r).collect();
     (CsrMatrix { n: m, row_ptr, col, val }, b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sort_row;
+
+    #[test]
+    fn a_row_sorted_but_its_last_entry_sorts_as_a_full_sort_would() {
+        // sorted but the last (the diagonal), at every insertion point; shuffled rows and
+        // repeated columns take the full sort; each against sort_unstable, values included
+        let mut s = 11u64;
+        let mut rnd = |m: u64| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 33) % m
+        };
+        for len in 1..40u32 {
+            let sorted: Vec<(u32, f64)> = (0..len).map(|k| (3 * k + 1, k as f64)).collect();
+            for diag in 0..=3 * len + 2 {
+                let mut row = sorted.clone();
+                row.push((diag, -1.0));
+                let mut want = row.clone();
+                want.sort_unstable_by_key(|e| e.0);
+                sort_row(&mut row);
+                if want.windows(2).all(|w| w[0].0 < w[1].0) {
+                    assert_eq!(row, want, "len {len}, diagonal column {diag}");
+                } else {
+                    // a repeated column: only the columns' order is defined
+                    assert_eq!(row.iter().map(|e| e.0).collect::<Vec<_>>(), want.iter().map(|e| e.0).collect::<Vec<_>>());
+                }
+            }
+            let mut row: Vec<(u32, f64)> = (0..len).map(|k| (rnd(1000) as u32, k as f64)).collect();
+            let mut want = row.clone();
+            want.sort_unstable_by_key(|e| e.0);
+            sort_row(&mut row);
+            assert_eq!(row.iter().map(|e| e.0).collect::<Vec<_>>(), want.iter().map(|e| e.0).collect::<Vec<_>>());
+            if want.windows(2).all(|w| w[0].0 < w[1].0) {
+                assert_eq!(row, want);
+            }
+        }
+    }
 }
