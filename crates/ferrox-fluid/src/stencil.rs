@@ -610,6 +610,11 @@ impl Stencils {
     /// only (e.g. fluid neighbours for a field that walls do not carry); zero when those
     /// neighbours do not determine the fit.
     pub fn linear_gradient_over(&self, x: &[Vec3], i: usize, f: &[f64], include: impl Fn(usize) -> bool) -> Vec3 {
+        // every neighbour included (the interior): the same sums as the full linear fit, whose
+        // normal matrix is kept (bit for bit the loop below)
+        if self.has_lin.get(i) == Some(&true) && self.range(i).all(|k| include(self.nbr[k] as usize)) {
+            return self.linear_gradient(x, i, f);
+        }
         let rad = self.radius;
         let mut a = [[0.0f64; 3]; 3];
         let mut b = [0.0f64; 3];
@@ -796,6 +801,9 @@ mod tests {
             assert_eq!(st.linear_gradient(&x, i, &f), again.linear_gradient(&x, i, &f), "particle {i}");
             assert_eq!(st.linear_vector_gradient(&x, i, &u), again.linear_vector_gradient(&x, i, &u), "particle {i}");
             assert_eq!(st.linear_gradient_coefficients(&x, i), again.linear_gradient_coefficients(&x, i), "particle {i}");
+            // over all neighbours (the shortcut to the kept matrix) and over a subset
+            assert_eq!(st.linear_gradient_over(&x, i, &f, |_| true), again.linear_gradient_over(&x, i, &f, |_| true), "particle {i}");
+            assert_eq!(st.linear_gradient_over(&x, i, &f, |j| j % 3 != 0), again.linear_gradient_over(&x, i, &f, |j| j % 3 != 0), "particle {i}");
         }
         assert!(with_stencil > 300);
     }
