@@ -1365,7 +1365,6 @@ impl FluidSim {
     }
 }
 
-/// Rows (entries, right-hand side) as a CSR matrix and a right-hand side vector.
 /// Sorts a row's entries by column (columns distinct or not: the order sort_unstable gives
 /// for distinct keys; repeated keys end adjacent either way). A fluid row comes sorted but
 /// for its diagonal, appended last (the neighbours are listed by index, and the unknowns'
@@ -1382,6 +1381,7 @@ fn sort_row(out: &mut [(u32, f64)]) {
     }
 }
 
+/// Rows (entries, right-hand side) as a CSR matrix and a right-hand side vector.
 fn csr(rows: Vec<(Vec<(u32, f64)>, f64)>) -> (CsrMatrix, Vec<f64>) {
     let m = rows.len();
     let mut row_ptr = Vec::with_capacity(m + 1);
