@@ -12,7 +12,7 @@ Writes benchmarks/results/magnetic_kernel_cache.json and .md.
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
 from datetime import date
 from pathlib import Path
@@ -22,6 +22,8 @@ import numpy as np
 import ferrox as fx
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from results_table import save  # noqa: E402
 
 
 def solve(n: int, chi: float, size: float) -> tuple[float, dict]:
@@ -56,16 +58,10 @@ def main():
                          "iterations": rep["iterations"], "krylov": rep["krylov"], "cold_all": cold, "warm_all": warm})
             print(rows[-1], flush=True)
     res = {"date": date.today().isoformat(), "rows": rows}
-    dest = ROOT / "benchmarks" / "results" / "magnetic_kernel_cache"
-    dest.with_suffix(".json").write_text(json.dumps(res, indent=1))
-    lines = [f"SoftBlock solved twice, FFT method, residual 1e-8 ({res['date']}; medians of {a.repeats})", "",
-             "| cells | chi | solver | iterations | first solve s | again s | saved s | x faster |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['cells']} | {r['chi']:g} | {r['krylov']} | {r['iterations']} | {r['cold_s']:.3f} | {r['warm_s']:.3f} | "
-                     f"{r['saved_s']:.3f} | {r['ratio']:.2f} |")
-    dest.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-
+    save("magnetic_kernel_cache", res, f"SoftBlock solved twice, FFT method, residual 1e-8 ({res['date']}; medians of {a.repeats})",
+         ["cells", "chi", "solver", "iterations", "first solve s", "again s", "saved s", "x faster"],
+         [[f"{r['cells']}", f"{r['chi']:g}", f"{r['krylov']}", f"{r['iterations']}", f"{r['cold_s']:.3f}", f"{r['warm_s']:.3f}",
+           f"{r['saved_s']:.3f}", f"{r['ratio']:.2f}"] for r in rows])
 
 if __name__ == "__main__":
     main()

@@ -13,7 +13,7 @@ Writes benchmarks/results/magnetic_partial_cells.json and .md.
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import platform
 import time
 from datetime import date
@@ -26,6 +26,8 @@ from ferrox.config import load_case
 from ferrox.fluidcase import build
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from results_table import save  # noqa: E402
 SETTINGS = [None, (7, 6.0), (7, 8.0), (5, 8.0), (7, 10.0)]
 
 
@@ -63,17 +65,11 @@ def main():
     base = rows[0]["seconds"]
     res = {"date": date.today().isoformat(), "machine": f"{platform.processor() or platform.machine()}",
            "particles": len(x), "voxels": out[None][1]["voxels"], "spacing_m": a.spacing, "voxel_m": a.voxel, "rows": rows}
-    dest = ROOT / "benchmarks" / "results" / "magnetic_partial_cells"
-    dest.with_suffix(".json").write_text(json.dumps(res, indent=1))
-    lines = [f"Grouped dome solve, {len(x)} particles, {res['voxels']} voxels of {a.voxel * 1e3:g} mm ({res['date']})", "",
-             "| partly filled voxels | s (median) | x faster | assembly s | solve s | iterations | max rel diff | D_M |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['partial_cells']} | {r['seconds']:.3f} | {base / r['seconds']:.1f} | {r['assembly_s']:.3f} | "
-                     f"{r['solve_s']:.3f} | {r['iterations']} | {r['max_rel_diff']:.1e} | {r['D_M']:.1e} |")
-    dest.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-
+    save("magnetic_partial_cells", res,
+         f"Grouped dome solve, {len(x)} particles, {res['voxels']} voxels of {a.voxel * 1e3:g} mm ({res['date']})",
+         ["partly filled voxels", "s (median)", "x faster", "assembly s", "solve s", "iterations", "max rel diff", "D_M"],
+         [[f"{r['partial_cells']}", f"{r['seconds']:.3f}", f"{base / r['seconds']:.1f}", f"{r['assembly_s']:.3f}",
+           f"{r['solve_s']:.3f}", f"{r['iterations']}", f"{r['max_rel_diff']:.1e}", f"{r['D_M']:.1e}"] for r in rows])
 
 if __name__ == "__main__":
     main()
