@@ -133,6 +133,9 @@ pub struct Simulation {
     /// 1 / mass and 1 / inertia of each particle (the kicks multiply).
     inv_mass: Vec<f64>,
     inv_inertia: Vec<f64>,
+    /// Set when the last force evaluation also did the next step's kick-drift (the fused
+    /// pass of [`Self::run`]): that step's largest squared displacement.
+    drifted: Option<f64>,
 }
 
 /// What a pair reads first of each particle: position and radius.
@@ -241,6 +244,7 @@ impl Simulation {
             motion: Vec::new(),
             inv_mass: particles.mass.iter().map(|m| 1.0 / m).collect(),
             inv_inertia: particles.inertia.iter().map(|m| 1.0 / m).collect(),
+            drifted: None,
             walls,
             particles,
         };
@@ -454,7 +458,10 @@ impl Simulation {
     ///
     /// With `kick = Some(h)`, velocity Verlet's closing half kick by h follows (fused with the
     /// gather when there are no external loads).
-    fn compute_forces(&mut self, ext: &mut Option<&mut dyn ExternalLoads>, predicted: bool, kick: Option<f64>) -> Result<()> {
+    ///
+    /// With `drift_next` as well (and no external loads), the next step's half kick and drift
+    /// join that pass ([`gather_drift_chunk`]); [`Self::step_inner`] then skips its kick-drift.
+    fn compute_forces(&mut self, ext: &mut Option<&mut dyn ExternalLoads>, predicted: bool, kick: Option<f64>, drift_next: bool) -> Result<()> {
         let n = self.particles.len();
         if !predicted || self.near.len() != n || self.motion.len() != n {
             self.pack_current();
@@ -515,20 +522,43 @@ impl Simulation {
         // add the shares of the pairs owned in other blocks, in a fixed order per particle;
         // without external loads, the closing half kick in the same pass
         let kick_now = if ext.is_none() { kick } else { None };
+        let fuse = drift_next && kick_now.is_some();
         let (in_start, in_slot) = (&self.in_start, &self.in_slot);
         let p = &mut self.particles;
         let (radius, inv_m, inv_i, ft, fr) = (&p.radius, &self.inv_mass, &self.inv_inertia, &p.fixed_translation, &p.fixed_rotation);
-        let inp = GatherIn { in_start, in_slot, kd: KickData { radius, inv_m, inv_i, ft, fr }, kick: kick_now };
-        let ok = self
-            .force
-            .par_chunks_mut(CHUNK)
-            .zip(self.torque.par_chunks_mut(CHUNK))
-            .zip(p.v.par_chunks_mut(CHUNK))
-            .zip(p.omega.par_chunks_mut(CHUNK))
-            .enumerate()
-            .map(|(c, (((f, t), v), w))| gather_best(&inp, GatherChunk { i0: c * CHUNK, f, t, v, w }))
-            .reduce(|| true, |a, b| a && b)
-            && owners_finite;
+        let kd = KickData { radius, inv_m, inv_i, ft, fr };
+        let inp = GatherIn { in_start, in_slot, kd, kick: kick_now };
+        let ok = if fuse {
+            self.near.resize(n, Near::default());
+            self.motion.resize(n, Motion::default());
+            let dr = DriftIn { force: &[], torque: &[], x_build: &self.x_build, kd, h: 0.5 * dt, dt };
+            let (ok, moved2) = self
+                .force
+                .par_chunks_mut(CHUNK)
+                .zip(self.torque.par_chunks_mut(CHUNK))
+                .zip(p.x.par_chunks_mut(CHUNK))
+                .zip(p.v.par_chunks_mut(CHUNK))
+                .zip(p.omega.par_chunks_mut(CHUNK))
+                .zip(p.q.par_chunks_mut(CHUNK))
+                .zip(self.near.par_chunks_mut(CHUNK))
+                .zip(self.motion.par_chunks_mut(CHUNK))
+                .enumerate()
+                .map(|(c, (((((((f, t), x), v), w), q), ne), mo))| {
+                    gather_drift_best(&inp, &dr, GatherDriftChunk { i0: c * CHUNK, f, t, x, v, w, q, ne, mo })
+                })
+                .reduce(|| (true, 0.0), |a, b| (a.0 && b.0, a.1.max(b.1)));
+            self.drifted = Some(moved2);
+            ok
+        } else {
+            self.force
+                .par_chunks_mut(CHUNK)
+                .zip(self.torque.par_chunks_mut(CHUNK))
+                .zip(p.v.par_chunks_mut(CHUNK))
+                .zip(p.omega.par_chunks_mut(CHUNK))
+                .enumerate()
+                .map(|(c, (((f, t), v), w))| gather_best(&inp, GatherChunk { i0: c * CHUNK, f, t, v, w }))
+                .reduce(|| true, |a, b| a && b)
+        } && owners_finite;
         // the quick checks are sums, which may also overflow: look at each force
         let bad = if ok { None } else { self.force.iter().zip(&self.torque).position(|(f, t)| !f.iter().chain(t.iter()).all(|c| c.is_finite())) };
         if let Some(i) = bad {
@@ -609,7 +639,7 @@ impl Simulation {
     /// if they are not current.
     pub fn prime(&mut self, mut ext: Option<&mut dyn ExternalLoads>) -> Result<()> {
         if !self.forces_valid {
-            self.compute_forces(&mut ext, false, None)?;
+            self.compute_forces(&mut ext, false, None, false)?;
         }
         Ok(())
     }
@@ -617,11 +647,22 @@ impl Simulation {
     /// One velocity-Verlet step: half kick, drift, forces at the new positions (with the
     /// half-step velocities in the dashpots and the tangential spring), half kick.
     pub fn step_once(&mut self, ext: &mut Option<&mut dyn ExternalLoads>) -> Result<()> {
+        self.step_inner(ext, false)
+    }
+
+    /// [`Self::step_once`]; with `drift_next`, the next step's half kick and drift are done in
+    /// the closing pass (the state is then mid-step until that step runs: only [`Self::run`]
+    /// asks for it, for a step that is followed by another with no look at the state between).
+    fn step_inner(&mut self, ext: &mut Option<&mut dyn ExternalLoads>, drift_next: bool) -> Result<()> {
         if !self.forces_valid {
-            self.compute_forces(ext, false, None)?;
+            self.drifted = None;
+            self.compute_forces(ext, false, None, false)?;
         }
         let h = 0.5 * self.dt;
-        let moved2 = self.kick_drift();
+        let moved2 = match self.drifted.take() {
+            Some(m) => m,
+            None => self.kick_drift(),
+        };
         for w in &mut self.walls {
             w.advance(self.dt);
         }
@@ -630,7 +671,7 @@ impl Simulation {
         }
         self.time += self.dt;
         self.step += 1;
-        self.compute_forces(ext, true, Some(h))?;
+        self.compute_forces(ext, true, Some(h), drift_next)?;
         Ok(())
     }
 
@@ -648,7 +689,10 @@ impl Simulation {
         let check_every = check_every.max(1);
         let mut good = self.state();
         for k in 0..steps {
-            let r = self.step_once(&mut ext).and_then(|_| {
+            // the next step's kick-drift joins this step's closing pass unless the state is
+            // looked at after this step (a check, the good copy, the end of the run)
+            let fuse = (k + 1) % check_every != 0 && k + 1 < steps;
+            let r = self.step_inner(&mut ext, fuse).and_then(|_| {
                 if (k + 1) % check_every == 0 || k + 1 == steps {
                     self.check_motion()
                 } else {
@@ -776,6 +820,8 @@ impl Simulation {
     pub fn set_state(&mut self, s: &DemState) -> Result<()> {
         let n = self.particles.len();
         let nw = self.walls.len();
+        // a kick-drift done ahead belongs to the state being replaced
+        self.drifted = None;
         let bad = |what: &str, got: usize, want: usize| FerroxError::invalid(format!("checkpoint {what}"), got, format!("{want} (this simulation's size)"));
         for (what, got) in [("x", s.x.len()), ("v", s.v.len()), ("omega", s.omega.len()), ("q", s.q.len()), ("x_build", s.x_build.len()), ("force", s.force.len()), ("torque", s.torque.len()), ("wall_near", s.wall_near.len())] {
             if got != n {
@@ -900,21 +946,7 @@ fn gather_chunk(inp: &GatherIn, c: GatherChunk) -> bool {
     let mut check = 0.0;
     for (k, (((f, t), v), w)) in c.f.iter_mut().zip(c.t.iter_mut()).zip(c.v.iter_mut()).zip(c.w.iter_mut()).enumerate() {
         let i = c.i0 + k;
-        let inc = &inp.in_slot[inp.in_start[i]..inp.in_start[i + 1]];
-        if !inc.is_empty() {
-            let mut fs = *f;
-            let mut ts = [0.0; 3];
-            for sl in inc {
-                let sl: [f64; 6] = std::array::from_fn(|k| f64::from_bits(sl[k].load(Ordering::Relaxed)));
-                fs = sub(fs, [sl[0], sl[1], sl[2]]);
-                ts = add(ts, [sl[3], sl[4], sl[5]]);
-            }
-            *f = fs;
-            *t = add(*t, scale(ts, inp.kd.radius[i]));
-            // a sum is finite only if every term is (particles without incoming slots were
-            // checked by the pair pass)
-            check += f[0] + f[1] + f[2] + t[0] + t[1] + t[2];
-        }
+        check += gather_one(inp, i, f, t);
         if let Some(h) = inp.kick {
             let kd = &inp.kd;
             kick_one(v, w, *f, *t, h, kd.inv_m[i], kd.inv_i[i], kd.ft[i], kd.fr[i]);
@@ -923,9 +955,69 @@ fn gather_chunk(inp: &GatherIn, c: GatherChunk) -> bool {
     check.is_finite()
 }
 
+/// Adds to particle i's force and torque the shares of its pairs owned in other blocks, in
+/// slot order; returns the sum of the completed components when there were any (zero
+/// otherwise: particles without incoming slots were checked by the pair pass).
+#[inline(always)]
+fn gather_one(inp: &GatherIn, i: usize, f: &mut Vec3, t: &mut Vec3) -> f64 {
+    let inc = &inp.in_slot[inp.in_start[i]..inp.in_start[i + 1]];
+    if inc.is_empty() {
+        return 0.0;
+    }
+    let mut fs = *f;
+    let mut ts = [0.0; 3];
+    for sl in inc {
+        let sl: [f64; 6] = std::array::from_fn(|k| f64::from_bits(sl[k].load(Ordering::Relaxed)));
+        fs = sub(fs, [sl[0], sl[1], sl[2]]);
+        ts = add(ts, [sl[3], sl[4], sl[5]]);
+    }
+    *f = fs;
+    *t = add(*t, scale(ts, inp.kd.radius[i]));
+    // a sum is finite only if every term is
+    f[0] + f[1] + f[2] + t[0] + t[1] + t[2]
+}
+
+/// The particles `i0..` one fused gather + kicks + drift task completes and moves.
+struct GatherDriftChunk<'b> {
+    i0: usize,
+    f: &'b mut [Vec3],
+    t: &'b mut [Vec3],
+    x: &'b mut [Vec3],
+    v: &'b mut [Vec3],
+    w: &'b mut [Vec3],
+    q: &'b mut [[f64; 4]],
+    ne: &'b mut [Near],
+    mo: &'b mut [Motion],
+}
+
+/// One pass for two: the gather and closing half kick of this step ([`gather_chunk`]) and the
+/// opening half kick and drift of the next ([`drift_chunk`]), particle by particle: each
+/// particle's force is complete once its slots are added, and nothing else reads it before
+/// the next step. The same operations in the same order as the two passes, so the same bits;
+/// the passes' second stream over the particles (forces, velocities, masses) is saved.
+/// Returns whether the completed forces are finite and the largest squared displacement.
+#[inline(always)]
+fn gather_drift_chunk(inp: &GatherIn, dr: &DriftIn, c: GatherDriftChunk) -> (bool, f64) {
+    let h = inp.kick.expect("the fused pass closes a step");
+    let mut check = 0.0;
+    let mut moved2 = 0.0f64;
+    let items = c.f.iter_mut().zip(c.t.iter_mut()).zip(c.x.iter_mut()).zip(c.v.iter_mut()).zip(c.w.iter_mut()).zip(c.q.iter_mut()).zip(c.ne.iter_mut()).zip(c.mo.iter_mut());
+    for (k, (((((((f, t), x), v), w), q), ne), mo)) in items.enumerate() {
+        let i = c.i0 + k;
+        check += gather_one(inp, i, f, t);
+        let kd = &inp.kd;
+        kick_one(v, w, *f, *t, h, kd.inv_m[i], kd.inv_i[i], kd.ft[i], kd.fr[i]);
+        moved2 = moved2.max(drift_one(dr, i, *f, *t, x, v, w, q, ne, mo));
+    }
+    (check.is_finite(), moved2)
+}
+
+ferrox_core::with_best_simd!(fn gather_drift_best(inp: &GatherIn, dr: &DriftIn, c: GatherDriftChunk) -> (bool, f64) = gather_drift_chunk);
+
 ferrox_core::with_best_simd!(fn gather_best(inp: &GatherIn, c: GatherChunk) -> bool = gather_chunk);
 
-/// What the kick-drift reads.
+/// What the kick-drift reads (`force` and `torque` only by [`drift_chunk`]: the fused pass
+/// hands [`drift_one`] the forces it has just completed).
 struct DriftIn<'a> {
     force: &'a [Vec3],
     torque: &'a [Vec3],
@@ -951,41 +1043,50 @@ struct DriftChunk<'b> {
 /// the last neighbour-list build.
 #[inline(always)]
 fn drift_chunk(inp: &DriftIn, c: DriftChunk) -> f64 {
-    let DriftIn { force, torque, x_build, kd, h, dt } = *inp;
-    let KickData { radius, inv_m, inv_i, ft, fr } = kd;
     let mut moved2 = 0.0f64;
     let items = c.x.iter_mut().zip(c.v.iter_mut()).zip(c.w.iter_mut()).zip(c.q.iter_mut()).zip(c.ne.iter_mut()).zip(c.mo.iter_mut());
     for (k, (((((x, v), w), q), ne), mo)) in items.enumerate() {
         let i = c.i0 + k;
-        let r = radius[i];
-        let vp;
-        if ft[i] {
-            *v = [0.0; 3];
-            vp = [0.0; 3];
-        } else {
-            let a = scale(force[i], h * inv_m[i]);
-            *v = add(*v, a);
-            *x = add(*x, scale(*v, dt));
-            vp = add(*v, a);
-        }
-        let wp;
-        if fr[i] {
-            *w = [0.0; 3];
-            wp = [0.0; 3];
-        } else {
-            let b = scale(torque[i], h * inv_i[i]);
-            *w = add(*w, b);
-            if w[0] != 0.0 || w[1] != 0.0 || w[2] != 0.0 {
-                *q = quat::advance(*q, *w, dt);
-            }
-            wp = add(*w, b);
-        }
-        *ne = Near { x: *x, r };
-        *mo = Motion { v: *v, wr: scale(*w, r), vp, wpr: scale(wp, r) };
-        let d = sub(*x, x_build[i]);
-        moved2 = moved2.max(dot(d, d));
+        moved2 = moved2.max(drift_one(inp, i, inp.force[i], inp.torque[i], x, v, w, q, ne, mo));
     }
     moved2
+}
+
+/// Half kick, drift, orientation and the full-step prediction of particle i under force `f`
+/// and torque `t`, and its packed records; returns its squared displacement since the last
+/// neighbour-list build.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn drift_one(inp: &DriftIn, i: usize, f: Vec3, t: Vec3, x: &mut Vec3, v: &mut Vec3, w: &mut Vec3, q: &mut [f64; 4], ne: &mut Near, mo: &mut Motion) -> f64 {
+    let KickData { radius, inv_m, inv_i, ft, fr } = inp.kd;
+    let (h, dt) = (inp.h, inp.dt);
+    let r = radius[i];
+    let vp;
+    if ft[i] {
+        *v = [0.0; 3];
+        vp = [0.0; 3];
+    } else {
+        let a = scale(f, h * inv_m[i]);
+        *v = add(*v, a);
+        *x = add(*x, scale(*v, dt));
+        vp = add(*v, a);
+    }
+    let wp;
+    if fr[i] {
+        *w = [0.0; 3];
+        wp = [0.0; 3];
+    } else {
+        let b = scale(t, h * inv_i[i]);
+        *w = add(*w, b);
+        if w[0] != 0.0 || w[1] != 0.0 || w[2] != 0.0 {
+            *q = quat::advance(*q, *w, dt);
+        }
+        wp = add(*w, b);
+    }
+    *ne = Near { x: *x, r };
+    *mo = Motion { v: *v, wr: scale(*w, r), vp, wpr: scale(wp, r) };
+    let d = sub(*x, inp.x_build[i]);
+    dot(d, d)
 }
 
 ferrox_core::with_best_simd!(fn drift_best(inp: &DriftIn, c: DriftChunk) -> f64 = drift_chunk);

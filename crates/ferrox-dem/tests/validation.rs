@@ -246,3 +246,40 @@ fn newton_third_law_and_thread_count_independence() {
     assert!(norm(sub(p1, p0)) < 1e-13 * scale_p, "momentum changed by {:?}", sub(p1, p0));
     let _ = dot(p0, p1);
 }
+
+#[test]
+fn fused_closing_pass_gives_the_step_by_step_run_bit_for_bit() {
+    // `run` joins a step's gather and closing half kick with the next step's kick-drift
+    // wherever the state is not looked at between them (here 99 of every 100 steps); a check
+    // after every step (check_every = 1) never fuses. The two must do the same arithmetic.
+    let m = model(0.6, 0.8);
+    let dt = m.contact_time(0.5 * mass()) / 30.0;
+    let x = ferrox_dem::prep::random_insert(
+        ferrox_dem::prep::Region::Box { lo: [0.0; 3], hi: [8e-3, 8e-3, 8e-3] },
+        &vec![R; 1500],
+        0.0,
+        11,
+        1000,
+    )
+    .unwrap();
+    let make = || {
+        let walls = Wall::box_inside([0.0; 3], [8e-3, 8e-3, 8e-3], m).unwrap();
+        let mut s = sim(x.clone(), m, walls, [0.0, 0.0, -9.81], dt);
+        for i in 0..s.particles.len() {
+            s.particles.v[i] = [((i * 37) % 11) as f64 * 0.04 - 0.2, ((i * 13) % 7) as f64 * 0.06 - 0.18, ((i * 5) % 9) as f64 * 0.05 - 0.2];
+        }
+        s
+    };
+    let (mut fused, mut stepped) = (make(), make());
+    let mut touching = 0;
+    for _ in 0..6 {
+        fused.run(60, 100, None).unwrap();
+        stepped.run(60, 1, None).unwrap();
+        touching += fused.contact_counts().0;
+    }
+    let (a, b) = (fused.state(), stepped.state());
+    assert!(touching > 150, "too few contacts to test anything: {touching}");
+    assert!(a.x == b.x && a.v == b.v && a.omega == b.omega && a.q == b.q, "fused and step-by-step runs differ");
+    assert!(a.nl_shear == b.nl_shear && a.wall_shear == b.wall_shear && a.force == b.force && a.torque == b.torque);
+    assert_eq!((a.step, a.rebuilds), (b.step, b.rebuilds));
+}
