@@ -66,7 +66,9 @@ def circulant_inverse(n, k, alpha):
     return apply
 
 
-def pcg(a, b, minv, tol=1e-8, maxit=5000):
+def pcg(a, b, minv, tol=1e-8, maxit=5000, want_x=False):
+    """Preconditioned CG from zero to a relative residual `tol`: the iterations it took (and the
+    solution, with `want_x`)."""
     x = np.zeros_like(b)
     r = b.copy()
     z = minv(r)
@@ -79,12 +81,12 @@ def pcg(a, b, minv, tol=1e-8, maxit=5000):
         x += al * p
         r -= al * q
         if np.linalg.norm(r) < tol * nb:
-            return it + 1
+            return (it + 1, x) if want_x else it + 1
         z = minv(r)
         rz2 = r @ z
         p = z + rz2 / rz * p
         rz = rz2
-    return maxit
+    return (maxit, x) if want_x else maxit
 
 
 def main():

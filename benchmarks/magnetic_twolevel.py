@@ -45,26 +45,7 @@ def build_level(n, k, chi, scale):
 
 def coarsest_solve(A, C):
     """The coarsest level solved by circulant-preconditioned CG to 1e-10."""
-    def solve(r):
-        x = np.zeros_like(r)
-        rr = r.copy()
-        z = C(rr)
-        p = z.copy()
-        rz = rr @ z
-        nb = np.linalg.norm(r)
-        for _ in range(500):
-            q = A(p)
-            al = rz / (p @ q)
-            x += al * p
-            rr -= al * q
-            if np.linalg.norm(rr) < 1e-10 * nb:
-                break
-            z = C(rr)
-            rz2 = rr @ z
-            p = z + rz2 / rz * p
-            rz = rz2
-        return x
-    return solve
+    return lambda r: pcg(A, r, C, tol=1e-10, maxit=500, want_x=True)[1]
 
 
 def vcycle_factory(n, k, chi, scale=1.0, min_n=4, smooth=1):

@@ -544,7 +544,7 @@ impl Simulation {
                 .zip(self.motion.par_chunks_mut(CHUNK))
                 .enumerate()
                 .map(|(c, (((((((f, t), x), v), w), q), ne), mo))| {
-                    gather_drift_best(&inp, &dr, GatherDriftChunk { i0: c * CHUNK, f, t, x, v, w, q, ne, mo })
+                    gather_drift_best(&inp, &dr, GatherDriftChunk { f, t, d: DriftChunk { i0: c * CHUNK, x, v, w, q, ne, mo } })
                 })
                 .reduce(|| (true, 0.0), |a, b| (a.0 && b.0, a.1.max(b.1)));
             self.drifted = Some(moved2);
@@ -977,17 +977,11 @@ fn gather_one(inp: &GatherIn, i: usize, f: &mut Vec3, t: &mut Vec3) -> f64 {
     f[0] + f[1] + f[2] + t[0] + t[1] + t[2]
 }
 
-/// The particles `i0..` one fused gather + kicks + drift task completes and moves.
+/// The particles one fused gather + kicks + drift task completes (`f`, `t`) and moves (`d`).
 struct GatherDriftChunk<'b> {
-    i0: usize,
     f: &'b mut [Vec3],
     t: &'b mut [Vec3],
-    x: &'b mut [Vec3],
-    v: &'b mut [Vec3],
-    w: &'b mut [Vec3],
-    q: &'b mut [[f64; 4]],
-    ne: &'b mut [Near],
-    mo: &'b mut [Motion],
+    d: DriftChunk<'b>,
 }
 
 /// One pass for two: the gather and closing half kick of this step ([`gather_chunk`]) and the
@@ -1001,9 +995,10 @@ fn gather_drift_chunk(inp: &GatherIn, dr: &DriftIn, c: GatherDriftChunk) -> (boo
     let h = inp.kick.expect("the fused pass closes a step");
     let mut check = 0.0;
     let mut moved2 = 0.0f64;
-    let items = c.f.iter_mut().zip(c.t.iter_mut()).zip(c.x.iter_mut()).zip(c.v.iter_mut()).zip(c.w.iter_mut()).zip(c.q.iter_mut()).zip(c.ne.iter_mut()).zip(c.mo.iter_mut());
+    let DriftChunk { i0, x, v, w, q, ne, mo } = c.d;
+    let items = c.f.iter_mut().zip(c.t.iter_mut()).zip(x.iter_mut()).zip(v.iter_mut()).zip(w.iter_mut()).zip(q.iter_mut()).zip(ne.iter_mut()).zip(mo.iter_mut());
     for (k, (((((((f, t), x), v), w), q), ne), mo)) in items.enumerate() {
-        let i = c.i0 + k;
+        let i = i0 + k;
         check += gather_one(inp, i, f, t);
         let kd = &inp.kd;
         kick_one(v, w, *f, *t, h, kd.inv_m[i], kd.inv_i[i], kd.ft[i], kd.fr[i]);

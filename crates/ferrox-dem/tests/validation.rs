@@ -173,29 +173,31 @@ fn elastic_frictionless_energy_is_conserved() {
     assert!(drift < 1e-6, "energy drift {drift:.3e}");
 }
 
-#[test]
-fn newton_third_law_and_thread_count_independence() {
+/// 1500 balls inserted at random (seed) in an 8 mm box with walls and gravity, stirred so that
+/// many pairs collide: three blocks of the pair pass (blocks hold at least 512), so pairs
+/// within a block and across blocks (slots and the gather) are both exercised. Returns the
+/// positions and a maker of fresh simulations.
+fn stirred_box(seed: u64) -> (Vec<Vec3>, impl Fn() -> Simulation) {
     let m = model(0.6, 0.8);
     let dt = m.contact_time(0.5 * mass()) / 30.0;
-    // 1500 balls: three blocks of the pair pass (blocks hold at least 512), so pairs within a
-    // block and pairs across blocks (slots and the gather) are both exercised
-    let big = ferrox_dem::prep::random_insert(
-        ferrox_dem::prep::Region::Box { lo: [0.0; 3], hi: [8e-3, 8e-3, 8e-3] },
-        &vec![R; 1500],
-        0.0,
-        7,
-        1000,
-    )
-    .unwrap();
-    let make = || {
+    let x = ferrox_dem::prep::random_insert(ferrox_dem::prep::Region::Box { lo: [0.0; 3], hi: [8e-3, 8e-3, 8e-3] }, &vec![R; 1500], 0.0, seed, 1000).unwrap();
+    let x2 = x.clone();
+    let make = move || {
         let walls = Wall::box_inside([0.0; 3], [8e-3, 8e-3, 8e-3], m).unwrap();
-        let mut s = sim(big.clone(), m, walls, [0.0, 0.0, -9.81], dt);
-        // stirred, so that many pairs collide, within and across blocks
+        let mut s = sim(x2.clone(), m, walls, [0.0, 0.0, -9.81], dt);
         for i in 0..s.particles.len() {
             s.particles.v[i] = [((i * 37) % 11) as f64 * 0.04 - 0.2, ((i * 13) % 7) as f64 * 0.06 - 0.18, ((i * 5) % 9) as f64 * 0.05 - 0.2];
         }
         s
     };
+    (x, make)
+}
+
+#[test]
+fn newton_third_law_and_thread_count_independence() {
+    let (big, make) = stirred_box(7);
+    let m = model(0.6, 0.8);
+    let dt = m.contact_time(0.5 * mass()) / 30.0;
     let run_with = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
@@ -252,24 +254,7 @@ fn fused_closing_pass_gives_the_step_by_step_run_bit_for_bit() {
     // `run` joins a step's gather and closing half kick with the next step's kick-drift
     // wherever the state is not looked at between them (here 99 of every 100 steps); a check
     // after every step (check_every = 1) never fuses. The two must do the same arithmetic.
-    let m = model(0.6, 0.8);
-    let dt = m.contact_time(0.5 * mass()) / 30.0;
-    let x = ferrox_dem::prep::random_insert(
-        ferrox_dem::prep::Region::Box { lo: [0.0; 3], hi: [8e-3, 8e-3, 8e-3] },
-        &vec![R; 1500],
-        0.0,
-        11,
-        1000,
-    )
-    .unwrap();
-    let make = || {
-        let walls = Wall::box_inside([0.0; 3], [8e-3, 8e-3, 8e-3], m).unwrap();
-        let mut s = sim(x.clone(), m, walls, [0.0, 0.0, -9.81], dt);
-        for i in 0..s.particles.len() {
-            s.particles.v[i] = [((i * 37) % 11) as f64 * 0.04 - 0.2, ((i * 13) % 7) as f64 * 0.06 - 0.18, ((i * 5) % 9) as f64 * 0.05 - 0.2];
-        }
-        s
-    };
+    let (_, make) = stirred_box(11);
     let (mut fused, mut stepped) = (make(), make());
     let mut touching = 0;
     for _ in 0..6 {
