@@ -811,118 +811,116 @@ impl FluidSim {
         // no free surface anywhere (a closed or periodic channel): the pressure is fixed at the
         // first fluid unknown
         let pinned = if dirichlet[..n_real].iter().any(|&d| d) { usize::MAX } else { unknowns.iter().copied().find(|&i| fluid[i]).unwrap_or(usize::MAX) };
-        let rows: Vec<(Vec<(u32, f64)>, f64)> = unknowns
-            .par_iter()
-            .with_min_len(128)
-            .map(|&i| {
-                let mut row: Vec<(u32, f64)> = Vec::with_capacity(st.range(i).len() + 1);
-                let mut diag = 0.0;
-                let mut rhs;
-                if i == pinned {
-                    return (vec![(idx[i], 1.0)], 0.0);
-                }
-                if fluid[i] && dirichlet[i] {
-                    // the free surface lies half a spacing beyond the surface particle's centre:
-                    // the condition is imposed there, P_s + delta n . grad P_s = P_dir, with the
-                    // linear-fit gradient (an implicit row). With P_s = P_dir at the centre, as
-                    // in the thesis, the fluid is effectively half a spacing smaller on every free
-                    // side: the dam-break front ran 5-8 % further ahead of Martin & Moyce.
-                    let delta = 0.5 * prm.spacing;
-                    rhs = pfix[i];
-                    diag = 1.0;
-                    if let Some(cs) = st.linear_gradient_coefficients(&self.x, i) {
-                        let nrm = info.normal[i];
-                        let vs: Vec<f64> = cs.iter().map(|c| delta * dot(*c, nrm)).collect();
-                        // a sparse neighbourhood (a splash, the tip of a sheet) makes the
-                        // offset term dominate the row and its pressure swing: there the value
-                        // is imposed at the particle itself
-                        if vs.iter().map(|v| v.abs()).sum::<f64>() <= MAX_SURFACE_OFFSET_WEIGHT {
-                            for (&v, k) in vs.iter().zip(st.range(i)) {
-                                let j = st.nbr[k] as usize;
-                                diag -= v;
-                                let j = origin[j];
-                                if idx[j] != u32::MAX {
-                                    row.push((idx[j], v));
-                                } else {
-                                    rhs -= v * pfix[j];
-                                }
-                            }
-                        }
-                    }
-                } else if fluid[i] {
-                    // one pass over the neighbours for both divergences (each summed in the
-                    // order of `Stencils::divergence`) and the row; the row's Dirichlet terms
-                    // are taken off the right-hand side after it is formed, in list order
-                    let (mut div_u, mut div_a) = (0.0, 0.0);
-                    let (ui, ai) = (u_div[i], acc_ext[i]);
-                    row.extend(st.range(i).map(|k| {
-                        let j = st.nbr[k] as usize;
-                        let gk = st.grad[k];
-                        div_u += dot(gk, sub(u_div[j], ui));
-                        div_a += dot(gk, sub(acc_ext[j], ai));
-                        (origin[j] as u32, st.lap[k])
-                    }));
-                    rhs = rho / dt * div_u + rho * div_a
-                        - beta_n * rho / (dt * dt) * ((info.number_density[i] - self.n0) / self.n0 - COMPRESSION_TOLERANCE).max(0.0);
-                    let mut kept = 0;
-                    for e in 0..row.len() {
-                        let (j, c) = row[e];
-                        diag -= c;
-                        let j = j as usize;
-                        if idx[j] != u32::MAX {
-                            row[kept] = (idx[j], c);
-                            kept += 1;
-                        } else {
-                            rhs -= c * pfix[j];
-                        }
-                    }
-                    row.truncate(kept);
-                } else {
-                    diag = 1.0;
-                    let mut wsum = 0.0;
-                    let mut acc = 0.0;
-                    let mut ent: Vec<(usize, f64)> = Vec::new();
-                    // the short radius first; a wall particle with no fluid that close (a
-                    // corner particle reached only diagonally) averages over its whole
-                    // neighbourhood
-                    for (pass, radius) in [wall_radius, prm.radius()].into_iter().enumerate() {
-                        for k in st.range(i) {
+        // one unknown's row (entries on the unknowns, right-hand side), written into `row`
+        let build_row = |i: usize, row: &mut Vec<(u32, f64)>| -> f64 {
+            row.clear();
+            let mut diag = 0.0;
+            let mut rhs;
+            if i == pinned {
+                row.push((idx[i], 1.0));
+                return 0.0;
+            }
+            if fluid[i] && dirichlet[i] {
+                // the free surface lies half a spacing beyond the surface particle's centre:
+                // the condition is imposed there, P_s + delta n . grad P_s = P_dir, with the
+                // linear-fit gradient (an implicit row). With P_s = P_dir at the centre, as
+                // in the thesis, the fluid is effectively half a spacing smaller on every free
+                // side: the dam-break front ran 5-8 % further ahead of Martin & Moyce.
+                let delta = 0.5 * prm.spacing;
+                rhs = pfix[i];
+                diag = 1.0;
+                if let Some(cs) = st.linear_gradient_coefficients(&self.x, i) {
+                    let nrm = info.normal[i];
+                    let vs: Vec<f64> = cs.iter().map(|c| delta * dot(*c, nrm)).collect();
+                    // a sparse neighbourhood (a splash, the tip of a sheet) makes the
+                    // offset term dominate the row and its pressure swing: there the value
+                    // is imposed at the particle itself
+                    if vs.iter().map(|v| v.abs()).sum::<f64>() <= MAX_SURFACE_OFFSET_WEIGHT {
+                        for (&v, k) in vs.iter().zip(st.range(i)) {
                             let j = st.nbr[k] as usize;
-                            if !fluid[j] {
-                                continue;
+                            diag -= v;
+                            let j = origin[j];
+                            if idx[j] != u32::MAX {
+                                row.push((idx[j], v));
+                            } else {
+                                rhs -= v * pfix[j];
                             }
-                            let dx = sub(self.x[i], self.x[j]);
-                            // the whole neighbourhood: the stencil's own weights, positive for
-                            // every neighbour in it (recomputing the distance can round a
-                            // neighbour at the rim to q = 1, weight 0, and leave none)
-                            let w = if pass == 0 { weight(norm(dx) / radius) } else { st.w[k] };
-                            if w <= 0.0 {
-                                continue;
-                            }
-                            wsum += w;
-                            let a = [rho * g[0] + self.body_force[j][0], rho * g[1] + self.body_force[j][1], rho * g[2] + self.body_force[j][2]];
-                            acc += w * dot(a, dx);
-                            ent.push((j, w));
-                        }
-                        if wsum > 0.0 {
-                            break;
-                        }
-                    }
-                    rhs = acc / wsum;
-                    for (j, w) in ent {
-                        let c = -w / wsum;
-                        let j = origin[j];
-                        if idx[j] != u32::MAX {
-                            row.push((idx[j], c));
-                        } else {
-                            rhs -= c * pfix[j];
                         }
                     }
                 }
-                row.push((idx[i], diag));
-                (row, rhs)
-            })
-            .collect();
+            } else if fluid[i] {
+                // one pass over the neighbours for both divergences (each summed in the
+                // order of `Stencils::divergence`) and the row; the row's Dirichlet terms
+                // are taken off the right-hand side after it is formed, in list order
+                let (mut div_u, mut div_a) = (0.0, 0.0);
+                let (ui, ai) = (u_div[i], acc_ext[i]);
+                row.extend(st.range(i).map(|k| {
+                    let j = st.nbr[k] as usize;
+                    let gk = st.grad[k];
+                    div_u += dot(gk, sub(u_div[j], ui));
+                    div_a += dot(gk, sub(acc_ext[j], ai));
+                    (origin[j] as u32, st.lap[k])
+                }));
+                rhs = rho / dt * div_u + rho * div_a
+                    - beta_n * rho / (dt * dt) * ((info.number_density[i] - self.n0) / self.n0 - COMPRESSION_TOLERANCE).max(0.0);
+                let mut kept = 0;
+                for e in 0..row.len() {
+                    let (j, c) = row[e];
+                    diag -= c;
+                    let j = j as usize;
+                    if idx[j] != u32::MAX {
+                        row[kept] = (idx[j], c);
+                        kept += 1;
+                    } else {
+                        rhs -= c * pfix[j];
+                    }
+                }
+                row.truncate(kept);
+            } else {
+                diag = 1.0;
+                let mut wsum = 0.0;
+                let mut acc = 0.0;
+                let mut ent: Vec<(usize, f64)> = Vec::new();
+                // the short radius first; a wall particle with no fluid that close (a
+                // corner particle reached only diagonally) averages over its whole
+                // neighbourhood
+                for (pass, radius) in [wall_radius, prm.radius()].into_iter().enumerate() {
+                    for k in st.range(i) {
+                        let j = st.nbr[k] as usize;
+                        if !fluid[j] {
+                            continue;
+                        }
+                        let dx = sub(self.x[i], self.x[j]);
+                        // the whole neighbourhood: the stencil's own weights, positive for
+                        // every neighbour in it (recomputing the distance can round a
+                        // neighbour at the rim to q = 1, weight 0, and leave none)
+                        let w = if pass == 0 { weight(norm(dx) / radius) } else { st.w[k] };
+                        if w <= 0.0 {
+                            continue;
+                        }
+                        wsum += w;
+                        let a = [rho * g[0] + self.body_force[j][0], rho * g[1] + self.body_force[j][1], rho * g[2] + self.body_force[j][2]];
+                        acc += w * dot(a, dx);
+                        ent.push((j, w));
+                    }
+                    if wsum > 0.0 {
+                        break;
+                    }
+                }
+                rhs = acc / wsum;
+                for (j, w) in ent {
+                    let c = -w / wsum;
+                    let j = origin[j];
+                    if idx[j] != u32::MAX {
+                        row.push((idx[j], c));
+                    } else {
+                        rhs -= c * pfix[j];
+                    }
+                }
+            }
+            row.push((idx[i], diag));
+            rhs
+        };
         // The wall rows only average their fluid neighbours (P_w = r_w - sum_j c_wj P_j, no
         // wall in the sum), so they are eliminated before the solve: each fluid row takes its
         // walls' averages into its own coefficients, the system keeps the fluid unknowns only
@@ -939,14 +937,14 @@ impl FluidSim {
             }
         }
         // each wall row solved for its wall: (coefficients on fluid unknowns, constant)
-        let wall_rows: Vec<Option<(Vec<(u32, f64)>, f64)>> = rows
-            .par_iter()
-            .enumerate()
+        let wall_rows: Vec<Option<(Vec<(u32, f64)>, f64)>> = (0..m)
+            .into_par_iter()
             .with_min_len(256)
-            .map(|(k, (row, r))| {
+            .map_init(Vec::new, |row, k| {
                 if !is_wall[k] {
                     return None;
                 }
+                let r = build_row(unknowns[k], row);
                 let d: f64 = row.iter().filter(|(c, _)| *c as usize == k).map(|(_, v)| v).sum();
                 let coef = row.iter().filter(|(c, _)| *c as usize != k).map(|&(c, v)| (c, v / d)).collect();
                 Some((coef, r / d))
@@ -955,72 +953,95 @@ impl FluidSim {
         let reducible = wall_rows.iter().flatten().all(|(coef, _)| coef.iter().all(|&(c, _)| !is_wall[c as usize]));
         let (a, b, kept) = if reducible {
             let nk = kept.len();
-            let reduced: Vec<(Vec<(u32, f64)>, f64)> = kept
-                .par_iter()
-                .with_min_len(128)
-                .map(|&k| {
-                    // a row with no wall to eliminate (most of the interior) is its own entries
-                    // sorted by column: the accumulator's result, without it (0.0 + v is what
-                    // the accumulator holds; a repeated column, from periodic ghosts, goes
-                    // through the accumulator)
-                    let (row, r) = &rows[k];
-                    if row.iter().all(|&(c, _)| !is_wall[c as usize]) {
-                        let mut out: Vec<(u32, f64)> = row.iter().map(|&(c, v)| (ridx[c as usize], 0.0 + v)).collect();
-                        sort_row(&mut out);
-                        if out.windows(2).all(|w| w[0].0 < w[1].0) {
-                            return (out, *r);
+            // a fluid row with its walls eliminated, sorted by reduced column, into `out`;
+            // returns its right-hand side
+            let reduce_row = |row: &[(u32, f64)], r: f64, out: &mut Vec<(u32, f64)>| -> f64 {
+                out.clear();
+                // a row with no wall to eliminate (most of the interior) is its own entries
+                // sorted by column: the accumulator's result, without it (0.0 + v is what
+                // the accumulator holds; a repeated column, from periodic ghosts, goes
+                // through the accumulator)
+                if row.iter().all(|&(c, _)| !is_wall[c as usize]) {
+                    out.extend(row.iter().map(|&(c, v)| (ridx[c as usize], 0.0 + v)));
+                    sort_row(out);
+                    if out.windows(2).all(|w| w[0].0 < w[1].0) {
+                        return r;
+                    }
+                    out.clear();
+                }
+                // a dense accumulator over the reduced unknowns per thread (kept between
+                // steps, zero between rows) and the columns touched, sorted before use:
+                // the result does not depend on which thread builds the row
+                REDUCE_ACC.with(|cell| {
+                    let mut guard = cell.borrow_mut();
+                    let (acc, seen, touched) = &mut *guard;
+                    if acc.len() < nk {
+                        acc.resize(nk, 0.0);
+                        seen.resize(nk, false);
+                    }
+                    let mut rhs = r;
+                    let mut add = |c: u32, v: f64| {
+                        let cu = c as usize;
+                        if !seen[cu] {
+                            seen[cu] = true;
+                            touched.push(c);
+                        }
+                        acc[cu] += v;
+                    };
+                    for &(c, v) in row {
+                        let c = c as usize;
+                        if let Some((coef, rw)) = &wall_rows[c] {
+                            rhs -= v * rw;
+                            for &(cj, vj) in coef {
+                                add(ridx[cj as usize], -v * vj);
+                            }
+                        } else {
+                            add(ridx[c], v);
                         }
                     }
-                    // a dense accumulator over the reduced unknowns per thread (kept between
-                    // steps, zero between rows) and the columns touched, sorted before use:
-                    // the result does not depend on which thread builds the row
-                    REDUCE_ACC.with(|cell| {
-                        let mut guard = cell.borrow_mut();
-                        let (acc, seen, touched) = &mut *guard;
-                        if acc.len() < nk {
-                            acc.resize(nk, 0.0);
-                            seen.resize(nk, false);
-                        }
-                        let (row, r) = &rows[k];
-                        let mut rhs = *r;
-                        let mut add = |c: u32, v: f64| {
-                            let cu = c as usize;
-                            if !seen[cu] {
-                                seen[cu] = true;
-                                touched.push(c);
-                            }
-                            acc[cu] += v;
-                        };
-                        for &(c, v) in row {
-                            let c = c as usize;
-                            if let Some((coef, rw)) = &wall_rows[c] {
-                                rhs -= v * rw;
-                                for &(cj, vj) in coef {
-                                    add(ridx[cj as usize], -v * vj);
-                                }
-                            } else {
-                                add(ridx[c], v);
-                            }
-                        }
-                        touched.sort_unstable();
-                        let merged: Vec<(u32, f64)> = touched
-                            .iter()
-                            .map(|&c| {
-                                let cu = c as usize;
-                                let v = acc[cu];
-                                acc[cu] = 0.0;
-                                seen[cu] = false;
-                                (c, v)
-                            })
-                            .collect();
-                        touched.clear();
-                        (merged, rhs)
-                    })
+                    touched.sort_unstable();
+                    out.extend(touched.iter().map(|&c| {
+                        let cu = c as usize;
+                        let v = acc[cu];
+                        acc[cu] = 0.0;
+                        seen[cu] = false;
+                        (c, v)
+                    }));
+                    touched.clear();
+                    rhs
+                })
+            };
+            // the fluid rows built, reduced and laid out in blocks of consecutive rows (no
+            // vector per row: at the 0.5 mm dome that was 200,000 rows built, then copied
+            // reduced, then copied into the matrix)
+            let blocks: Vec<RowBlock> = kept
+                .par_chunks(256)
+                .map(|ks| {
+                    let (mut raw, mut out) = (Vec::new(), Vec::new());
+                    let mut blk = RowBlock::default();
+                    for &k in ks {
+                        let r = build_row(unknowns[k], &mut raw);
+                        let r = reduce_row(&raw, r, &mut out);
+                        blk.col.extend(out.iter().map(|e| e.0));
+                        blk.val.extend(out.iter().map(|e| e.1));
+                        blk.len.push(out.len());
+                        blk.rhs.push(r);
+                    }
+                    blk
                 })
                 .collect();
-            let (a, b) = csr(reduced);
+            let (a, b) = csr_from_blocks(blocks);
             (a, b, kept)
         } else {
+            let rows: Vec<(Vec<(u32, f64)>, f64)> = unknowns
+                .par_iter()
+                .with_min_len(128)
+                .map(|&i| {
+                    let mut row = Vec::new();
+                    let r = build_row(i, &mut row);
+                    (row, r)
+                })
+                .collect();
             let (a, b) = csr(rows);
             (a, b, (0..m).collect())
         };
@@ -1379,6 +1400,40 @@ fn sort_row(out: &mut [(u32, f64)]) {
     } else {
         out.sort_unstable_by_key(|e| e.0);
     }
+}
+
+/// Consecutive rows of a matrix: their entries one after the other, each row's length and
+/// right-hand side.
+#[derive(Default)]
+struct RowBlock {
+    col: Vec<u32>,
+    val: Vec<f64>,
+    len: Vec<usize>,
+    rhs: Vec<f64>,
+}
+
+/// Blocks of consecutive rows as one CSR matrix and right-hand side (each block copied into
+/// its place in parallel).
+fn csr_from_blocks(blocks: Vec<RowBlock>) -> (CsrMatrix, Vec<f64>) {
+    let m: usize = blocks.iter().map(|b| b.len.len()).sum();
+    let mut row_ptr = Vec::with_capacity(m + 1);
+    row_ptr.push(0usize);
+    let mut offs = vec![0usize];
+    for b in &blocks {
+        for &l in &b.len {
+            row_ptr.push(row_ptr.last().unwrap() + l);
+        }
+        offs.push(*row_ptr.last().unwrap());
+    }
+    let nnz = *row_ptr.last().unwrap();
+    let mut col = vec![0u32; nnz];
+    let mut val = vec![0.0f64; nnz];
+    rows_mut(&mut col, &offs).into_par_iter().zip(rows_mut(&mut val, &offs)).zip(&blocks).for_each(|((c, v), b)| {
+        c.copy_from_slice(&b.col);
+        v.copy_from_slice(&b.val);
+    });
+    let rhs = blocks.iter().flat_map(|b| b.rhs.iter().copied()).collect();
+    (CsrMatrix { n: m, row_ptr, col, val }, rhs)
 }
 
 /// Rows (entries, right-hand side) as a CSR matrix and a right-hand side vector.
