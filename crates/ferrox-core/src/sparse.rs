@@ -231,19 +231,20 @@ pub fn bicgstab_l_with(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabO
         for j in 1..l {
             g2[j] = g[j + 1] + ((j + 1)..l).map(|i| tau[j][i] * g[i + 1]).sum::<f64>();
         }
-        axpy(g[1], &r[0].clone(), &mut y);
+        axpy(g[1], &r[0], &mut y);
         {
-            let rl = r[l].clone();
-            axpy(-g1[l], &rl, &mut r[0]);
-            let ul = u[l].clone();
-            axpy(-g[l], &ul, &mut u[0]);
+            // r[0] and u[0] updated from their later entries, borrowed apart (no copies)
+            let (r0, rs) = r.split_first_mut().expect("l + 1 residuals");
+            axpy(-g1[l], &rs[l - 1], r0);
+            let (u0, us) = u.split_first_mut().expect("l + 1 directions");
+            axpy(-g[l], &us[l - 1], u0);
         }
         for j in 1..l {
-            let uj = u[j].clone();
-            axpy(-g[j], &uj, &mut u[0]);
+            let (u0, us) = u.split_first_mut().expect("l + 1 directions");
+            axpy(-g[j], &us[j - 1], u0);
             axpy(g2[j], &r[j], &mut y);
-            let rj = r[j].clone();
-            axpy(-g1[j], &rj, &mut r[0]);
+            let (r0, rs) = r.split_first_mut().expect("l + 1 residuals");
+            axpy(-g1[j], &rs[j - 1], r0);
         }
         rel = det_dot(&r[0], &r[0]).sqrt() / bnorm;
         if !rel.is_finite() {
