@@ -28,6 +28,15 @@ use rayon::prelude::*;
 /// Number-density ratio below which a particle is on the surface without a geometric test.
 pub const SURE_SURFACE: f64 = 0.75;
 
+/// Radius of the curvature fit's neighbourhood [spacings] (or the stencils' radius if that is
+/// smaller). The fit smooths out every surface ripple shorter than about its radius, and a
+/// ripple the curvature does not see gets no capillary restoring force: with the stencils'
+/// radius (2.6 spacings) a drop of 12 spacings' radius at water's viscosity let a patch of its
+/// surface grow away (kinetic energy off the oscillation 1e-11 -> 2e-9 J within 2 ms, then a
+/// particle ejected); with 3.1 spacings, sooner. At 2 spacings both stay clean
+/// (docs/validation.md) and a flat surface still has ~12 surface neighbours for the 6-term fit.
+pub const CURVATURE_RADIUS: f64 = 2.0;
+
 pub struct SurfaceInfo {
     pub surface: Vec<bool>,
     pub normal: Vec<Vec3>,
@@ -104,7 +113,7 @@ pub fn detect(x: &[Vec3], fluid: &[bool], st: &Stencils, n0: f64, beta: f64, spa
 /// surface particles whose fit failed (too few or degenerate surface neighbours: kappa = 0).
 pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) -> (Vec<f64>, usize) {
     let n = x.len();
-    let rad = st.radius;
+    let rad = st.radius.min(CURVATURE_RADIUS * spacing);
     let delta = 0.5 * spacing;
     let out: Vec<Option<f64>> = (0..n)
         .into_par_iter()
@@ -142,6 +151,9 @@ pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) ->
                 }
                 let d = sub(x[j], x[i]);
                 let q = norm(d) / rad;
+                if q >= 1.0 {
+                    continue;
+                }
                 add(dot(d, t1) / rad, dot(d, t2) / rad, dot(d, nz) / rad, weight(q));
                 count += 1;
             }
