@@ -37,6 +37,14 @@ pub const SURE_SURFACE: f64 = 0.75;
 /// (docs/validation.md) and a flat surface still has ~12 surface neighbours for the 6-term fit.
 pub const CURVATURE_RADIUS: f64 = 2.0;
 
+/// Largest mean tangential offset of the short fit's surface neighbours (over its radius)
+/// for which the short fit is used; a one-sided neighbourhood (a contact line at a wall, a
+/// sheet's edge: ~0.4) takes the stencils' whole radius instead. The short fit at a contact
+/// line (the dome's rim against its container) made the rim particles run at 20-120 mm/s
+/// against ~10 before; a count of neighbours as the test (8 or 10 within 2 spacings) either
+/// left some rim particles on the short fit or sent some of a drop's surface to the long one.
+pub const CURVATURE_MAX_OFFSET: f64 = 0.25;
+
 pub struct SurfaceInfo {
     pub surface: Vec<bool>,
     pub normal: Vec<Vec3>,
@@ -113,7 +121,7 @@ pub fn detect(x: &[Vec3], fluid: &[bool], st: &Stencils, n0: f64, beta: f64, spa
 /// surface particles whose fit failed (too few or degenerate surface neighbours: kappa = 0).
 pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) -> (Vec<f64>, usize) {
     let n = x.len();
-    let rad = st.radius.min(CURVATURE_RADIUS * spacing);
+    let short = st.radius.min(CURVATURE_RADIUS * spacing);
     let delta = 0.5 * spacing;
     let out: Vec<Option<f64>> = (0..n)
         .into_par_iter()
@@ -130,48 +138,66 @@ pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) ->
                 scale(c, 1.0 / norm(c))
             };
             let t2 = cross(nz, t1);
-            // normal equations for [a, b, c, d, e, f] (6 x 6), self included with weight 1
-            let mut a = [[0.0f64; 6]; 6];
-            let mut rhs = [0.0f64; 6];
-            let mut count = 0usize;
-            let mut add = |xi: f64, eta: f64, zeta: f64, w: f64| {
-                let p = [xi, eta, xi * xi, eta * eta, xi * eta, 1.0];
-                for r in 0..6 {
-                    for c in 0..6 {
-                        a[r][c] += w * p[r] * p[c];
+            // the fit over the surface neighbours within `rad`: (kappa, neighbours used, their
+            // mean tangential offset over rad: ~0 where the surface goes on all around, ~0.4
+            // on a contact line or a sheet's edge)
+            let fit = |rad: f64| -> (Option<f64>, usize, f64) {
+                // normal equations for [a, b, c, d, e, f] (6 x 6), self included with weight 1
+                let mut a = [[0.0f64; 6]; 6];
+                let mut rhs = [0.0f64; 6];
+                let mut count = 0usize;
+                let (mut sxi, mut seta) = (0.0f64, 0.0f64);
+                let mut add = |xi: f64, eta: f64, zeta: f64, w: f64| {
+                    let p = [xi, eta, xi * xi, eta * eta, xi * eta, 1.0];
+                    for r in 0..6 {
+                        for c in 0..6 {
+                            a[r][c] += w * p[r] * p[c];
+                        }
+                        rhs[r] += w * p[r] * zeta;
                     }
-                    rhs[r] += w * p[r] * zeta;
+                };
+                add(0.0, 0.0, 0.0, 1.0);
+                for k in st.range(i) {
+                    let j = st.nbr[k] as usize;
+                    if !info.surface[j] || dot(info.normal[j], nz) <= 0.0 {
+                        continue;
+                    }
+                    let d = sub(x[j], x[i]);
+                    let q = norm(d) / rad;
+                    if q >= 1.0 {
+                        continue;
+                    }
+                    let (xi, eta) = (dot(d, t1) / rad, dot(d, t2) / rad);
+                    add(xi, eta, dot(d, nz) / rad, weight(q));
+                    sxi += xi;
+                    seta += eta;
+                    count += 1;
                 }
+                let offset = if count > 0 { (sxi * sxi + seta * seta).sqrt() / count as f64 } else { 1.0 };
+                if count < 6 {
+                    return (None, count, offset);
+                }
+                let Some(sol) = solve6(a, rhs) else { return (None, count, offset) };
+                let (fa, fb, fc, fd, fe) = (sol[0], sol[1], sol[2], sol[3], sol[4]);
+                let g2 = 1.0 + fa * fa + fb * fb;
+                let kappa = -((1.0 + fb * fb) * 2.0 * fc - 2.0 * fa * fb * fe + (1.0 + fa * fa) * 2.0 * fd) / g2.powf(1.5) / rad;
+                let gauss = (4.0 * fc * fd - fe * fe) / (g2 * g2) / (rad * rad);
+                let hm = 0.5 * kappa;
+                let disc = (hm * hm - gauss).max(0.0).sqrt();
+                let mut k_out = 0.0;
+                for k in [hm + disc, hm - disc] {
+                    k_out += k / (1.0 + delta * k).max(0.2);
+                }
+                (Some(k_out), count, offset)
             };
-            add(0.0, 0.0, 0.0, 1.0);
-            for k in st.range(i) {
-                let j = st.nbr[k] as usize;
-                if !info.surface[j] || dot(info.normal[j], nz) <= 0.0 {
-                    continue;
-                }
-                let d = sub(x[j], x[i]);
-                let q = norm(d) / rad;
-                if q >= 1.0 {
-                    continue;
-                }
-                add(dot(d, t1) / rad, dot(d, t2) / rad, dot(d, nz) / rad, weight(q));
-                count += 1;
+            // the short fit where the surface goes on around the particle; where its
+            // neighbourhood is one-sided (a contact line at a wall, a sheet's edge), the
+            // stencils' whole radius as before
+            match fit(short) {
+                (Some(k), _, off) if off < CURVATURE_MAX_OFFSET || short >= st.radius => Some(k),
+                _ if short < st.radius => fit(st.radius).0,
+                (k, _, _) => k,
             }
-            if count < 6 {
-                return None;
-            }
-            let sol = solve6(a, rhs)?;
-            let (fa, fb, fc, fd, fe) = (sol[0], sol[1], sol[2], sol[3], sol[4]);
-            let g2 = 1.0 + fa * fa + fb * fb;
-            let kappa = -((1.0 + fb * fb) * 2.0 * fc - 2.0 * fa * fb * fe + (1.0 + fa * fa) * 2.0 * fd) / g2.powf(1.5) / rad;
-            let gauss = (4.0 * fc * fd - fe * fe) / (g2 * g2) / (rad * rad);
-            let hm = 0.5 * kappa;
-            let disc = (hm * hm - gauss).max(0.0).sqrt();
-            let mut k_out = 0.0;
-            for k in [hm + disc, hm - disc] {
-                k_out += k / (1.0 + delta * k).max(0.2);
-            }
-            Some(k_out)
         })
         .collect();
     let fails = out.iter().filter(|o| o.is_none()).count();
