@@ -178,8 +178,8 @@ def _oscillating_droplet(viscosity):
 
 def test_oscillating_droplet_period_and_viscous_damping_vs_lamb():
     """Lamb (Hydrodynamics, sec. 275, 355): omega^2 = n (n - 1) (n + 2) gamma / (rho R^3) and
-    damping (n - 1)(2n + 1) nu / R^2 for n = 2. Period within 5 % (the issue's; measured +3.0 %
-    and +3.8 % at R = 8 h). The viscous part of the damping, the slope of the fitted rate
+    damping (n - 1)(2n + 1) nu / R^2 for n = 2. Period within 5 % (the issue's; measured +3.8 %
+    and +4.6 % at R = 8 h with the 2-spacing curvature fit, +3.0 / +3.8 % before it). The viscous part of the damping, the slope of the fitted rate
     against Lamb's between mu = 1e-3 and 1e-2, is 0.93 with the zero-tangential-stress surface
     condition (0.68 without it); the test asks for 0.85 to 1.15. The rest, about 6 / s at
     R = 8 h whatever the viscosity, is numerical (docs/validation.md)."""
@@ -188,6 +188,38 @@ def test_oscillating_droplet_period_and_viscous_damping_vs_lamb():
     assert abs(om / w1 - 1) < 0.05 and abs(om / w2 - 1) < 0.05, (om, w1, w2)
     slope = (b2 - b1) / (l2 - l1)
     assert 0.85 < slope < 1.15, (b1, b2, l1, l2, slope)
+
+
+def test_finer_drop_at_water_viscosity_keeps_its_surface():
+    """The n = 2 drop at R = 12 h and mu = 1e-3 Pa s over two periods. With the curvature
+    fitted over the stencils' whole radius a surface patch grew away in the second period: the
+    kinetic energy off the mode's field A (-x, -y, 2z) went from 2e-11 to 2e-9 J within 2 ms
+    and the oscillation's fitted damping came out negative (docs/validation.md). With the
+    2-spacing fit it stays near 1e-12 J (at most 3.3e-12 J sampled every 40 steps): the test allows
+    1e-10 J, 30x that and 20x below the unstable run's figure. Period within 5 % of Lamb's
+    (measured +2.75 %), damping positive (measured 7.75 / s, Lamb 3.5 / s)."""
+    from scipy.optimize import curve_fit
+    h, gamma, rho, mu = 1e-4, 0.07, 1000.0, 1e-3
+    d = fx.droplet(12 * h, h)
+    u = 20.0 * np.stack([-d[:, 0], -d[:, 1], 2 * d[:, 2]], axis=1)
+    r_eq = (3 * len(d) / (4 * np.pi)) ** (1 / 3) * h
+    omega = np.sqrt(8 * gamma / (rho * r_eq ** 3))
+    sim = fx.FluidSimulation(d, None, spacing=h, velocities=u, surface_tension=gamma, gravity=(0, 0, 0),
+                             viscosity=mu, dt_max=1e-4)
+    ts, qs, rest = [0.0], [0.0], []
+    while sim.time < 2 * 2 * np.pi / omega:
+        sim.run(steps=4)
+        x = sim.positions - sim.positions.mean(axis=0)
+        v = sim.velocities
+        mode = np.stack([-x[:, 0], -x[:, 1], 2 * x[:, 2]], axis=1)
+        a = (v * mode).sum() / (mode * mode).sum()
+        rest.append(0.5 * rho * h ** 3 * ((v - a * mode) ** 2).sum())
+        ts.append(sim.time)
+        qs.append((x[:, 2] ** 2).mean() - 0.5 * ((x[:, 0] ** 2).mean() + (x[:, 1] ** 2).mean()))
+    assert max(rest) < 1e-10, max(rest)
+    f = lambda t, c, b, w, ph: c * np.exp(-b * t) * np.sin(w * t + ph)  # noqa: E731
+    p, _ = curve_fit(f, np.array(ts), np.array(qs), p0=[max(qs), 5.0, omega, 0.0])
+    assert abs(omega / p[2] - 1) < 0.05 and p[1] > 0, (omega, p)
 
 
 def test_periodic_channel_poiseuille_and_its_input_checks():
