@@ -32,8 +32,8 @@ pub const SURE_SURFACE: f64 = 0.75;
 /// smaller). The fit smooths out every surface ripple shorter than about its radius, and a
 /// ripple the curvature does not see gets no capillary restoring force: with the stencils'
 /// radius (2.6 spacings) a drop of 12 spacings' radius at water's viscosity let a patch of its
-/// surface grow away (kinetic energy off the oscillation 1e-11 -> 2e-9 J within 2 ms, then a
-/// particle ejected); with 3.1 spacings, sooner. At 2 spacings both stay clean
+/// surface grow away (kinetic energy off the oscillation 1e-11 -> 2e-9 J within 2 ms, speeds
+/// to 0.3 m/s); with 3.1 spacings, sooner. At 2 spacings both stay clean
 /// (docs/validation.md) and a flat surface still has ~12 surface neighbours for the 6-term fit.
 pub const CURVATURE_RADIUS: f64 = 2.0;
 
