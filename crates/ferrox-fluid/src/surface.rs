@@ -138,10 +138,10 @@ pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) ->
                 scale(c, 1.0 / norm(c))
             };
             let t2 = cross(nz, t1);
-            // the fit over the surface neighbours within `rad`: (kappa, neighbours used, their
-            // mean tangential offset over rad: ~0 where the surface goes on all around, ~0.4
-            // on a contact line or a sheet's edge)
-            let fit = |rad: f64| -> (Option<f64>, usize, f64) {
+            // the fit over the surface neighbours within `rad`: (kappa, their mean tangential
+            // offset over rad: ~0 where the surface goes on all around, ~0.4 on a contact
+            // line or a sheet's edge)
+            let fit = |rad: f64| -> (Option<f64>, f64) {
                 // normal equations for [a, b, c, d, e, f] (6 x 6), self included with weight 1
                 let mut a = [[0.0f64; 6]; 6];
                 let mut rhs = [0.0f64; 6];
@@ -175,9 +175,9 @@ pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) ->
                 }
                 let offset = if count > 0 { (sxi * sxi + seta * seta).sqrt() / count as f64 } else { 1.0 };
                 if count < 6 {
-                    return (None, count, offset);
+                    return (None, offset);
                 }
-                let Some(sol) = solve6(a, rhs) else { return (None, count, offset) };
+                let Some(sol) = solve6(a, rhs) else { return (None, offset) };
                 let (fa, fb, fc, fd, fe) = (sol[0], sol[1], sol[2], sol[3], sol[4]);
                 let g2 = 1.0 + fa * fa + fb * fb;
                 let kappa = -((1.0 + fb * fb) * 2.0 * fc - 2.0 * fa * fb * fe + (1.0 + fa * fa) * 2.0 * fd) / g2.powf(1.5) / rad;
@@ -188,15 +188,15 @@ pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) ->
                 for k in [hm + disc, hm - disc] {
                     k_out += k / (1.0 + delta * k).max(0.2);
                 }
-                (Some(k_out), count, offset)
+                (Some(k_out), offset)
             };
             // the short fit where the surface goes on around the particle; where its
             // neighbourhood is one-sided (a contact line at a wall, a sheet's edge), the
             // stencils' whole radius as before
             match fit(short) {
-                (Some(k), _, off) if off < CURVATURE_MAX_OFFSET || short >= st.radius => Some(k),
+                (Some(k), off) if off < CURVATURE_MAX_OFFSET || short >= st.radius => Some(k),
                 _ if short < st.radius => fit(st.radius).0,
-                (k, _, _) => k,
+                (k, _) => k,
             }
         })
         .collect();
