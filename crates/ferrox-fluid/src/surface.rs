@@ -120,8 +120,16 @@ pub fn detect(x: &[Vec3], fluid: &[bool], st: &Stencils, n0: f64, beta: f64, spa
 /// Total curvature kappa [1/m] at every surface particle (0 elsewhere) and the number of
 /// surface particles whose fit failed (too few or degenerate surface neighbours: kappa = 0).
 pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) -> (Vec<f64>, usize) {
+    curvature_fit(x, info, st, spacing, CURVATURE_RADIUS * spacing, CURVATURE_MAX_OFFSET)
+}
+
+/// [`curvature`] with the short fit's radius `short` [m] and the largest mean tangential
+/// offset `max_offset` for which it is used (the tests compare the choice with either fit
+/// alone: `short` >= the stencils' radius gives the long fit everywhere, an infinite
+/// `max_offset` the short one wherever it succeeds).
+fn curvature_fit(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64, short: f64, max_offset: f64) -> (Vec<f64>, usize) {
     let n = x.len();
-    let short = st.radius.min(CURVATURE_RADIUS * spacing);
+    let short = st.radius.min(short);
     let delta = 0.5 * spacing;
     let out: Vec<Option<f64>> = (0..n)
         .into_par_iter()
@@ -194,7 +202,7 @@ pub fn curvature(x: &[Vec3], info: &SurfaceInfo, st: &Stencils, spacing: f64) ->
             // neighbourhood is one-sided (a contact line at a wall, a sheet's edge), the
             // stencils' whole radius as before
             match fit(short) {
-                (Some(k), off) if off < CURVATURE_MAX_OFFSET || short >= st.radius => Some(k),
+                (Some(k), off) if off < max_offset || short >= st.radius => Some(k),
                 _ if short < st.radius => fit(st.radius).0,
                 (k, _) => k,
             }
@@ -230,4 +238,86 @@ fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
         x[i] = s / a[i][i];
     }
     Some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Five layers of a triangular lattice (spacing 1 in the plane and between layers),
+    /// sheared vertically so that the top layer lies on z = A cos(k x); the top layer is the
+    /// surface, with the analytic normals. `keep(x, y)` selects the columns (a contact line:
+    /// the columns on one side of a line).
+    fn rippled_layer(a: f64, wavelength: f64, keep: impl Fn(f64, f64) -> bool) -> (Vec<Vec3>, SurfaceInfo) {
+        let k = 2.0 * std::f64::consts::PI / wavelength;
+        let (mut x, mut surface, mut normal) = (Vec::new(), Vec::new(), Vec::new());
+        for j in -14i64..=14 {
+            for i in -12i64..=12 {
+                let (xi, yj) = (i as f64 + 0.5 * (j.rem_euclid(2)) as f64, j as f64 * 0.75f64.sqrt());
+                if !keep(xi, yj) {
+                    continue;
+                }
+                for l in -4i64..=0 {
+                    x.push([xi, yj, l as f64 + a * (k * xi).cos()]);
+                    surface.push(l == 0);
+                    let nv = [a * k * (k * xi).sin(), 0.0, 1.0];
+                    normal.push(scale(nv, 1.0 / norm(nv)));
+                }
+            }
+        }
+        let n = x.len();
+        (x, SurfaceInfo { surface, normal, number_density: vec![0.0; n] })
+    }
+
+    /// The surface particle above (x, y).
+    fn index_of(x: &[Vec3], p: [f64; 2]) -> usize {
+        x.iter().position(|q| (q[0] - p[0]).abs() < 1e-9 && (q[1] - p[1]).abs() < 1e-9 && q[2] > -0.5).unwrap()
+    }
+
+    /// Where the surface goes on all around, the short fit (2 spacings) is chosen, and it
+    /// sees a ripple that the stencils' whole radius (3.1 spacings) smooths away: at the
+    /// crest of z = A cos(k x), wavelength 8 spacings, the exact curvature A k^2 (moved out
+    /// half a spacing to the fluid's boundary, k1 / (1 + k1 / 2)). A quadratic fitted to a
+    /// cosine over |x| < rho is low by a fraction growing as (k rho)^2 (the x^4 term the
+    /// quadratic cannot hold; k rho = 1.6 rad for the short fit, 2.4 for the long): measured
+    /// -5.8 % and -16.5 %. Asserted: the short fit within 10 % and the long more than 15 %
+    /// low, so the test fails if the choice or either fit changes.
+    #[test]
+    fn a_short_ripple_gets_its_curvature_from_the_short_fit() {
+        let (a, wl) = (0.3, 8.0);
+        let (x, info) = rippled_layer(a, wl, |_, _| true);
+        let needs = vec![true; x.len()];
+        let (st, _) = Stencils::build(&x, &needs, 3.1, 1.0);
+        let k1 = a * (2.0 * std::f64::consts::PI / wl).powi(2);
+        let exact = k1 / (1.0 + 0.5 * k1);
+        let i = index_of(&x, [0.0, 0.0]);
+        let chosen = curvature(&x, &info, &st, 1.0).0[i];
+        let long = curvature_fit(&x, &info, &st, 1.0, 3.1, CURVATURE_MAX_OFFSET).0[i];
+        let short = curvature_fit(&x, &info, &st, 1.0, CURVATURE_RADIUS, f64::INFINITY).0[i];
+        println!("exact {exact:.5}, chosen {chosen:.5}, long {long:.5}, short {short:.5}");
+        assert_eq!(chosen.to_bits(), short.to_bits(), "the short fit is chosen where the surface goes on around");
+        assert!((chosen / exact - 1.0).abs() < 0.10, "chosen fit {chosen} vs exact {exact}");
+        assert!(long / exact - 1.0 < -0.15, "long fit {long} vs exact {exact}");
+    }
+
+    /// On a contact line (the surface on one side only, as at the dome's rim against its
+    /// container) the short fit's neighbours are one-sided and the stencils' whole radius is
+    /// chosen: at the edge of a flat surface both fits see zero curvature, so the test is the
+    /// choice (the mean tangential offset ~0.4 > CURVATURE_MAX_OFFSET) and that the interior
+    /// next to it keeps the short fit.
+    #[test]
+    fn a_contact_line_takes_the_whole_radius() {
+        let (x, info) = rippled_layer(0.3, 8.0, |_, y| y <= 0.0);
+        let needs = vec![true; x.len()];
+        let (st, _) = Stencils::build(&x, &needs, 3.1, 1.0);
+        let chosen = curvature(&x, &info, &st, 1.0).0;
+        let long = curvature_fit(&x, &info, &st, 1.0, 3.1, CURVATURE_MAX_OFFSET).0;
+        let short = curvature_fit(&x, &info, &st, 1.0, CURVATURE_RADIUS, f64::INFINITY).0;
+        let edge = index_of(&x, [0.0, 0.0]);
+        let inner = index_of(&x, [0.0, -4.0 * 0.75f64.sqrt()]);
+        println!("edge: chosen {:.5} long {:.5} short {:.5}; inner: chosen {:.5} long {:.5} short {:.5}", chosen[edge], long[edge], short[edge], chosen[inner], long[inner], short[inner]);
+        assert_eq!(chosen[edge].to_bits(), long[edge].to_bits(), "the edge takes the long fit");
+        assert_ne!(short[edge].to_bits(), long[edge].to_bits(), "the two fits differ at the edge (else the test shows nothing)");
+        assert_eq!(chosen[inner].to_bits(), short[inner].to_bits(), "the interior keeps the short fit");
+    }
 }
