@@ -271,7 +271,7 @@ COLLISION_RESTITUTION = 0.2
 
 
 def _pressure_preconditioner_ok(p) -> bool:
-    if p in ("jacobi", "amg"):
+    if p in ("jacobi", "jacobi-f64", "amg"):
         return True
     if isinstance(p, str) and p.startswith("amg:"):
         k = p[4:]
@@ -286,7 +286,10 @@ class FluidSimulation:
     None); ``spacing``: the initial particle spacing h [m]; ``radius_factor``: influence
     radius R / h; ``dt``: a fixed step [s] or ``"adaptive"`` (CFL ``cfl``, viscous and
     capillary limits, at most ``dt_max``); ``pressure_tolerance``: BiCGStab(2) relative
-    residual; ``pressure_preconditioner``: ``"jacobi"`` (the diagonal, the default) or
+    residual; ``pressure_preconditioner``: ``"jacobi"`` (the diagonal, the default; the
+    Krylov products on the matrix's values rounded to f32, refined in f64 until the residual on
+    the f64 matrix meets the tolerance: 8 bytes per entry streamed instead of 12),
+    ``"jacobi-f64"`` (the diagonal, every product in f64), or
     ``"amg"`` (one smoothed-aggregation multigrid cycle per application, the hierarchy rebuilt
     each step; BiCGStab(2) products flat in the resolution, faster where Jacobi needs more than
     ~150 products per step, e.g. a 1e5-particle dam break, slower on thin layers such as the
@@ -336,7 +339,7 @@ class FluidSimulation:
         else:
             dt_fixed = _scalar("dt", dt, lo=0.0, lo_open=True)
         if not _pressure_preconditioner_ok(pressure_preconditioner):
-            raise ValueError(f"invalid pressure_preconditioner = {pressure_preconditioner!r}: 'jacobi', 'amg' or 'amg:K' "
+            raise ValueError(f"invalid pressure_preconditioner = {pressure_preconditioner!r}: 'jacobi', 'jacobi-f64', 'amg' or 'amg:K' "
                              "(K >= 2: the multigrid hierarchy rebuilt every K steps, reused in between)")
         self.n_fluid = len(xf)
         x = np.vstack([xf, walls.positions])

@@ -98,8 +98,9 @@ class FluidRunSpec(_Strict):
     output_every: float = Field(gt=0, description="output interval [s]")
     checkpoint_every: int = Field(200, ge=1, description="steps between checkpoints")
     pressure_tolerance: float = Field(1e-8, gt=0, lt=1)
-    pressure_preconditioner: str = Field("jacobi", pattern=r"^(jacobi|amg|amg:([2-9]|[1-9][0-9]+))$",
-                                         description="'jacobi', 'amg' or 'amg:K' (the hierarchy rebuilt every K >= 2 steps)")
+    pressure_preconditioner: str = Field("jacobi", pattern=r"^(jacobi|jacobi-f64|amg|amg:([2-9]|[1-9][0-9]+))$",
+                                         description="'jacobi' (f32-valued products refined in f64), 'jacobi-f64', 'amg' or "
+                                                     "'amg:K' (the hierarchy rebuilt every K >= 2 steps)")
 
 
 class FluidCase(_Strict):

@@ -1,7 +1,8 @@
 //! Times the CSR product (`CsrMatrix::matvec`) on a matrix shaped like the meshfree pressure
 //! Laplacian: `n` rows (default 200,000) of `k` entries (default 125) whose columns lie near
 //! the row's own index (a particle's neighbours, numbered in lattice order), against the
-//! same product summed in one running sum per row (the loop it replaced).
+//! same product summed in one running sum per row (the loop it replaced), and with the values
+//! stored as f32 (`matvec32`).
 //!
 //!     cargo run --release -p ferrox-core --example spmv_timing -- [n] [k]
 use ferrox_core::sparse::CsrMatrix;
@@ -56,7 +57,15 @@ fn main() {
     let reps = 30;
     let mut t_old = Vec::new();
     let mut t_new = Vec::new();
+    let mut t_32 = Vec::new();
+    let v32 = a.values32();
+    let mut y2 = vec![0.0; n];
     for _ in 0..5 {
+        let t = Instant::now();
+        for _ in 0..reps {
+            a.matvec32(&v32, &x, &mut y2);
+        }
+        t_32.push(t.elapsed().as_secs_f64() / reps as f64);
         let t = Instant::now();
         for _ in 0..reps {
             one_sum(&a, &x, &mut y0);
@@ -70,6 +79,7 @@ fn main() {
     }
     t_old.sort_by(f64::total_cmp);
     t_new.sort_by(f64::total_cmp);
+    t_32.sort_by(f64::total_cmp);
     let diff = y0.iter().zip(&y1).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     let scale = y0.iter().map(|a| a.abs()).fold(0.0, f64::max);
     let bytes = (a.nnz() * 12 + n * 16) as f64;
@@ -77,4 +87,8 @@ fn main() {
     println!("one running sum: {:.2} ms ({:.1} GB/s of matrix + vectors)", t_old[2] * 1e3, bytes / t_old[2] / 1e9);
     println!("four partial sums: {:.2} ms ({:.1} GB/s), {:.2}x; max difference {:.1e} of the largest entry",
              t_new[2] * 1e3, bytes / t_new[2] / 1e9, t_old[2] / t_new[2], diff / scale);
+    let diff32 = y2.iter().zip(&y1).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let bytes32 = (a.nnz() * 8 + n * 24) as f64;
+    println!("f32 values: {:.2} ms ({:.1} GB/s), {:.2}x the f64 product; max difference {:.1e} of the largest entry",
+             t_32[2] * 1e3, bytes32 / t_32[2] / 1e9, t_new[2] / t_32[2], diff32 / scale);
 }

@@ -32,7 +32,7 @@
 use crate::stencil::{lattice_number_density, rows_mut, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
 use crate::surface;
 use ferrox_core::amg::{Amg, AmgOptions};
-use ferrox_core::sparse::{bicgstab_l, bicgstab_l_with, BicgstabOptions, CsrMatrix};
+use ferrox_core::sparse::{bicgstab_l, bicgstab_l_mixed, bicgstab_l_with, BicgstabOptions, CsrMatrix};
 use ferrox_core::vec3::{dot, norm, sub, Vec3};
 use ferrox_core::{FerroxError, Result};
 use rayon::prelude::*;
@@ -77,8 +77,14 @@ pub const WALL: u8 = 1;
 /// ferrofluid dome, ~36 per step) Jacobi is faster (docs/benchmarks.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PressurePreconditioner {
+    /// The diagonal, with the Krylov products on the matrix's values rounded to f32 and
+    /// iterative refinement in f64 to the same tolerance on the f64 matrix
+    /// ([`ferrox_core::sparse::bicgstab_l_refined`]): each product streams 8 bytes per entry
+    /// instead of 12.
     #[default]
     Jacobi,
+    /// The diagonal, every product on the f64 values.
+    JacobiF64,
     Amg,
     /// The multigrid hierarchy built at steps that are multiples of `k` (and after a failed
     /// solve) and reused in between as a fixed preconditioner of the current matrix: rows
@@ -1052,7 +1058,8 @@ impl FluidSim {
             // solve that does not converge with it falls back to Jacobi from the same start,
             // so the preconditioner never decides whether a step succeeds
             let solved = match prm.pressure_preconditioner {
-                PressurePreconditioner::Jacobi => bicgstab_l(&a, &b, &mut psol, &prm.pressure),
+                PressurePreconditioner::Jacobi => bicgstab_l_mixed(&a, &b, &mut psol, &prm.pressure),
+                PressurePreconditioner::JacobiF64 => bicgstab_l(&a, &b, &mut psol, &prm.pressure),
                 PressurePreconditioner::AmgReused(every) => {
                     let start = psol.clone();
                     let pid: Vec<u32> = kept.iter().map(|&k| unknowns[k] as u32).collect();

@@ -53,10 +53,11 @@ impl FluidSim {
     ) -> PyResult<Self> {
         let pressure_preconditioner = match pressure_preconditioner {
             "jacobi" => fl::PressurePreconditioner::Jacobi,
+            "jacobi-f64" => fl::PressurePreconditioner::JacobiF64,
             "amg" => fl::PressurePreconditioner::Amg,
             other => match other.strip_prefix("amg:").and_then(|k| k.parse::<u64>().ok()) {
                 Some(k) if k >= 2 => fl::PressurePreconditioner::AmgReused(k),
-                _ => return Err(PyValueError::new_err(format!("invalid pressure_preconditioner = {other:?}: 'jacobi', 'amg' or 'amg:K' (K >= 2: the hierarchy rebuilt every K steps)"))),
+                _ => return Err(PyValueError::new_err(format!("invalid pressure_preconditioner = {other:?}: 'jacobi', 'jacobi-f64', 'amg' or 'amg:K' (K >= 2: the hierarchy rebuilt every K steps)"))),
             },
         };
         let x = rows3("positions", &positions)?;
