@@ -215,20 +215,21 @@ impl BicgstabOptions {
 pub fn bicgstab_l(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions) -> Result<KrylovReport> {
     opts.validate()?;
     let dinv = jacobi_inverse(a)?;
-    let jacobi = |v: &[f64], out: &mut [f64]| {
-        out.par_iter_mut().zip(v.par_iter()).zip(dinv.par_iter()).for_each(|((t, v), d)| *t = v * d);
-    };
-    bicgstab_l_with(a, b, x, opts, &jacobi)
+    bicgstab_l_with(a, b, x, opts, &jacobi(&dinv))
 }
 
 /// [`bicgstab_l`] by [`bicgstab_l_refined`]: the Krylov products on f32 values.
 pub fn bicgstab_l_mixed(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions) -> Result<KrylovReport> {
     opts.validate()?;
     let dinv = jacobi_inverse(a)?;
-    let jacobi = |v: &[f64], out: &mut [f64]| {
+    bicgstab_l_refined(a, b, x, opts, &jacobi(&dinv))
+}
+
+/// The Jacobi preconditioner `out = D^-1 v` of the inverse diagonal `dinv`.
+fn jacobi(dinv: &[f64]) -> impl Fn(&[f64], &mut [f64]) + Sync + '_ {
+    move |v: &[f64], out: &mut [f64]| {
         out.par_iter_mut().zip(v.par_iter()).zip(dinv.par_iter()).for_each(|((t, v), d)| *t = v * d);
-    };
-    bicgstab_l_refined(a, b, x, opts, &jacobi)
+    }
 }
 
 /// 1 / diag(A), the Jacobi preconditioner; an error names a zero or non-finite diagonal.
