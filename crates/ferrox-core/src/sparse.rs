@@ -215,14 +215,16 @@ impl BicgstabOptions {
 pub fn bicgstab_l(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions) -> Result<KrylovReport> {
     opts.validate()?;
     let dinv = jacobi_inverse(a)?;
-    bicgstab_l_with(a, b, x, opts, &jacobi(&dinv))
+    let pre = jacobi(&dinv);
+    bicgstab_l_with(a, b, x, opts, &pre)
 }
 
 /// [`bicgstab_l`] by [`bicgstab_l_refined`]: the Krylov products on f32 values.
 pub fn bicgstab_l_mixed(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions) -> Result<KrylovReport> {
     opts.validate()?;
     let dinv = jacobi_inverse(a)?;
-    bicgstab_l_refined(a, b, x, opts, &jacobi(&dinv))
+    let pre = jacobi(&dinv);
+    bicgstab_l_refined(a, b, x, opts, &pre)
 }
 
 /// The Jacobi preconditioner `out = D^-1 v` of the inverse diagonal `dinv`.
