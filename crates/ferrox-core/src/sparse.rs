@@ -88,8 +88,8 @@ pub struct Values32 {
     pub diag: Vec<f64>,
 }
 
-/// Splits `v` into its CSR rows `ptr[r]..ptr[r + 1]`.
-fn split_rows<'a, T>(mut v: &'a mut [T], ptr: &[usize]) -> Vec<&'a mut [T]> {
+/// Splits `v` into its CSR rows `ptr[r]..ptr[r + 1]` (to fill them in parallel).
+pub fn split_rows<'a, T>(mut v: &'a mut [T], ptr: &[usize]) -> Vec<&'a mut [T]> {
     let mut out = Vec::with_capacity(ptr.len().saturating_sub(1));
     for w in ptr.windows(2) {
         let (a, b) = std::mem::take(&mut v).split_at_mut(w[1] - w[0]);
@@ -269,20 +269,15 @@ pub const INNER_TOLERANCE_FLOOR: f64 = 1e-6;
 /// than [`STALL_FACTOR`] (or the last of [`MAX_REFINEMENTS`]) hands over to BiCGStab(l) in f64
 /// from where it is (which, as that solver does, stops on its recursive residual and reports
 /// the true one), so a matrix too ill-conditioned for f32 values costs a few products more,
-/// never the answer. `iterations` counts the Krylov products; each pass adds one f64 product (the residual), as the plain solve's start
-/// and end do. The report's residual is the f64 one.
+/// never the answer. `iterations` counts the Krylov products; each pass adds one f64 product
+/// (the residual), as the plain solve's start and end do. The report's residual is the f64
+/// one.
 pub fn bicgstab_l_refined(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync)) -> Result<KrylovReport> {
     opts.validate()?;
     let n = a.n;
-    let bnorm = det_dot(b, b).sqrt();
-    if !bnorm.is_finite() {
-        let r = b.iter().position(|v| !v.is_finite()).unwrap_or(0);
-        return Err(FerroxError::Numerical { context: "BiCGStab(l)".into(), detail: format!("right-hand side row {r} is {}", b[r]) });
-    }
-    if bnorm == 0.0 {
-        x.iter_mut().for_each(|v| *v = 0.0);
+    let Some(bnorm) = rhs_norm(b, x)? else {
         return Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] });
-    }
+    };
     let v32 = a.values32();
     let a32 = |v: &[f64], out: &mut [f64]| a.matvec32(&v32, v, out);
     let mut r = vec![0.0; n];
@@ -336,10 +331,9 @@ pub fn bicgstab_l_refined(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &Bicgst
 /// residual has hit the f32 values' limit: the solve finishes in f64.
 pub const STALL_FACTOR: f64 = 0.1;
 
-/// BiCGStab(l) on the operator `matvec` of dimension `n`, right-preconditioned by `precond`.
-fn bicgstab_core(n: usize, matvec: &(dyn Fn(&[f64], &mut [f64]) + Sync), b: &[f64], x: &mut [f64], opts: &BicgstabOptions, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync)) -> Result<KrylovReport> {
-    opts.validate()?;
-    let l = opts.ell;
+/// ||b||, or None for b = 0 (then x = 0 is the solution, written); an error names a
+/// non-finite entry of b.
+fn rhs_norm(b: &[f64], x: &mut [f64]) -> Result<Option<f64>> {
     let bnorm = det_dot(b, b).sqrt();
     if !bnorm.is_finite() {
         let r = b.iter().position(|v| !v.is_finite()).unwrap_or(0);
@@ -347,8 +341,18 @@ fn bicgstab_core(n: usize, matvec: &(dyn Fn(&[f64], &mut [f64]) + Sync), b: &[f6
     }
     if bnorm == 0.0 {
         x.iter_mut().for_each(|v| *v = 0.0);
-        return Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] });
+        return Ok(None);
     }
+    Ok(Some(bnorm))
+}
+
+/// BiCGStab(l) on the operator `matvec` of dimension `n`, right-preconditioned by `precond`.
+fn bicgstab_core(n: usize, matvec: &(dyn Fn(&[f64], &mut [f64]) + Sync), b: &[f64], x: &mut [f64], opts: &BicgstabOptions, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync)) -> Result<KrylovReport> {
+    opts.validate()?;
+    let l = opts.ell;
+    let Some(bnorm) = rhs_norm(b, x)? else {
+        return Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] });
+    };
     // operator A M^-1 applied to v into out (tmp is scratch)
     let mut tmp = vec![0.0; n];
     let apply = |v: &[f64], out: &mut [f64], tmp: &mut Vec<f64>| {

@@ -374,16 +374,7 @@ fn fit_one_inner(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]
     0
 }
 
-/// Splits `v` into its rows `ptr[i]..ptr[i + 1]`, to fill them in parallel.
-pub(crate) fn rows_mut<'a, T>(mut v: &'a mut [T], ptr: &[usize]) -> Vec<&'a mut [T]> {
-    let mut out = Vec::with_capacity(ptr.len().saturating_sub(1));
-    for r in ptr.windows(2) {
-        let (a, b) = std::mem::take(&mut v).split_at_mut(r[1] - r[0]);
-        out.push(a);
-        v = b;
-    }
-    out
-}
+pub(crate) use ferrox_core::sparse::split_rows as rows_mut;
 
 impl Stencils {
     /// Builds neighbour lists for all `x` and operator coefficients for those with
