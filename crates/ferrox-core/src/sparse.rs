@@ -63,8 +63,8 @@ impl CsrMatrix {
         });
         Values32 { val, diag }
     }
-    /// y = A~ x with A~ the matrix of [`Self::values32`] (this pattern, f32 values off the
-    /// diagonal, an f64 diagonal), in f64 arithmetic: the product streams 8 bytes per entry
+    /// y = A~ x with A~ the matrix of [`Self::values32`] (f32 values off the diagonal, an f64
+    /// diagonal, present for every row even where the pattern has none), in f64 arithmetic: the product streams 8 bytes per entry
     /// instead of 12.
     pub fn matvec32(&self, v32: &Values32, x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), self.n);
@@ -246,7 +246,7 @@ fn jacobi_inverse(a: &CsrMatrix) -> Result<Vec<f64>> {
 /// [`bicgstab_l`] with a general right preconditioner: `precond(v, out)` writes `M^-1 v`
 /// (a fixed linear operator, e.g. one multigrid cycle, [`crate::amg::Amg::apply`]).
 pub fn bicgstab_l_with(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync)) -> Result<KrylovReport> {
-    bicgstab_core(a.n, &|v: &[f64], out: &mut [f64]| a.matvec(v, out), b, x, opts, precond)
+    bicgstab_core(a.n, &|v: &[f64], out: &mut [f64]| a.matvec(v, out), b, x, opts, precond, false)
 }
 
 /// Passes of iterative refinement [`bicgstab_l_refined`] makes at most.
@@ -278,48 +278,64 @@ pub fn bicgstab_l_refined(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &Bicgst
     let Some(bnorm) = rhs_norm(b, x)? else {
         return Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] });
     };
-    let v32 = a.values32();
-    let a32 = |v: &[f64], out: &mut [f64]| a.matvec32(&v32, v, out);
     let mut r = vec![0.0; n];
-    let mut d = vec![0.0; n];
     let (mut its, mut history) = (0usize, Vec::new());
-    let residual = |x: &[f64], r: &mut [f64]| -> f64 {
+    let residual = |x: &[f64], r: &mut [f64]| -> Result<f64> {
         a.matvec(x, r);
         r.par_iter_mut().zip(b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
-        det_dot(r, r).sqrt() / bnorm
-    };
-    let mut rel = residual(x, &mut r);
-    for _ in 0..MAX_REFINEMENTS {
+        let rel = det_dot(r, r).sqrt() / bnorm;
         if !rel.is_finite() {
-            return Err(FerroxError::Numerical { context: "BiCGStab(l)".into(), detail: "non-finite residual".into() });
+            return Err(FerroxError::Numerical { context: "BiCGStab(l), refined".into(), detail: "non-finite residual".into() });
         }
-        if rel <= opts.tolerance {
-            return Ok(KrylovReport { iterations: its, relative_residual: rel, history });
+        Ok(rel)
+    };
+    let over_budget = |its: usize, rel: f64| FerroxError::NotConverged { solver: format!("BiCGStab({}), refined", opts.ell), iterations: its, residual: rel, tolerance: opts.tolerance };
+    let mut rel = residual(x, &mut r)?;
+    if rel <= opts.tolerance {
+        return Ok(KrylovReport { iterations: 0, relative_residual: rel, history });
+    }
+    let v32 = a.values32();
+    let a32 = |v: &[f64], out: &mut [f64]| a.matvec32(&v32, v, out);
+    let mut d = vec![0.0; n];
+    for _ in 0..MAX_REFINEMENTS {
+        if its >= opts.max_iterations {
+            return Err(over_budget(its, rel));
         }
-        let inner = BicgstabOptions { tolerance: (0.5 * opts.tolerance / rel).max(INNER_TOLERANCE_FLOOR).min(0.5), max_iterations: opts.max_iterations.saturating_sub(its).max(1), ell: opts.ell };
+        let inner = BicgstabOptions { tolerance: (0.5 * opts.tolerance / rel).max(INNER_TOLERANCE_FLOOR), max_iterations: opts.max_iterations - its, ell: opts.ell };
         d.iter_mut().for_each(|v| *v = 0.0);
-        let rep = bicgstab_core(n, &a32, &r, &mut d, &inner, precond).map_err(|e| match e {
-            FerroxError::NotConverged { solver, iterations, .. } => FerroxError::NotConverged { solver, iterations: its + iterations, residual: rel, tolerance: opts.tolerance },
-            e => e,
-        })?;
-        its += rep.iterations;
-        history.extend(rep.history.iter().map(|h| h * rel));
+        // a pass that does not converge (or breaks down) on the f32 values leaves its last
+        // iterate in d (zero after a breakdown) and hands over to f64 below
+        let stalled = match bicgstab_core(n, &a32, &r, &mut d, &inner, precond, true) {
+            Ok(rep) => {
+                its += rep.iterations;
+                history.extend(rep.history.iter().map(|h| h * rel));
+                false
+            }
+            Err(FerroxError::NotConverged { iterations, .. }) => {
+                its += iterations;
+                true
+            }
+            Err(e) => return Err(e),
+        };
         x.par_iter_mut().zip(d.par_iter()).for_each(|(xi, di)| *xi += di);
         let before = rel;
-        rel = residual(x, &mut r);
+        rel = residual(x, &mut r)?;
         if rel <= opts.tolerance {
             return Ok(KrylovReport { iterations: its, relative_residual: rel, history });
         }
-        if !(rel <= STALL_FACTOR * before) {
+        if stalled || rel > STALL_FACTOR * before {
             // the f32 values limit what a pass can gain (a matrix conditioned beyond ~1e6
             // relative to the tolerance asked): the rest in f64, from here
             break;
         }
     }
+    if its >= opts.max_iterations {
+        return Err(over_budget(its, rel));
+    }
     // in f64 from here, as [`bicgstab_l_with`] would go on (it stops on its recursive
     // residual and reports the true one)
-    let budget = BicgstabOptions { max_iterations: opts.max_iterations.saturating_sub(its).max(1), ..*opts };
-    let rep = bicgstab_core(n, &|v: &[f64], out: &mut [f64]| a.matvec(v, out), b, x, &budget, precond).map_err(|e| match e {
+    let budget = BicgstabOptions { max_iterations: opts.max_iterations - its, ..*opts };
+    let rep = bicgstab_core(n, &|v: &[f64], out: &mut [f64]| a.matvec(v, out), b, x, &budget, precond, false).map_err(|e| match e {
         FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged { solver, iterations: its + iterations, residual, tolerance },
         e => e,
     })?;
@@ -347,7 +363,10 @@ fn rhs_norm(b: &[f64], x: &mut [f64]) -> Result<Option<f64>> {
 }
 
 /// BiCGStab(l) on the operator `matvec` of dimension `n`, right-preconditioned by `precond`.
-fn bicgstab_core(n: usize, matvec: &(dyn Fn(&[f64], &mut [f64]) + Sync), b: &[f64], x: &mut [f64], opts: &BicgstabOptions, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync)) -> Result<KrylovReport> {
+/// `inner`: a refinement pass's solve, which starts from x = 0 (its first residual is b, no
+/// product) and reports its recursive residual (the caller takes the true one in f64).
+#[allow(clippy::too_many_arguments)]
+fn bicgstab_core(n: usize, matvec: &(dyn Fn(&[f64], &mut [f64]) + Sync), b: &[f64], x: &mut [f64], opts: &BicgstabOptions, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync), inner: bool) -> Result<KrylovReport> {
     opts.validate()?;
     let l = opts.ell;
     let Some(bnorm) = rhs_norm(b, x)? else {
@@ -361,8 +380,13 @@ fn bicgstab_core(n: usize, matvec: &(dyn Fn(&[f64], &mut [f64]) + Sync), b: &[f6
     };
     let mut r: Vec<Vec<f64>> = vec![vec![0.0; n]; l + 1];
     let mut u: Vec<Vec<f64>> = vec![vec![0.0; n]; l + 1];
-    matvec(x, &mut r[0]);
-    r[0].par_iter_mut().zip(b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+    if inner {
+        debug_assert!(x.iter().all(|v| *v == 0.0));
+        r[0].copy_from_slice(b);
+    } else {
+        matvec(x, &mut r[0]);
+        r[0].par_iter_mut().zip(b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+    }
     let rt = r[0].clone();
     let mut y = vec![0.0; n]; // correction in preconditioned space: x = x0 + M^-1 y
     let (mut rho0, mut alpha, mut omega) = (1.0f64, 0.0f64, 1.0f64);
@@ -448,9 +472,13 @@ fn bicgstab_core(n: usize, matvec: &(dyn Fn(&[f64], &mut [f64]) + Sync), b: &[f6
     // x = x0 + M^-1 y; report the true residual
     precond(&y, &mut tmp);
     x.par_iter_mut().zip(tmp.par_iter()).for_each(|(xi, ti)| *xi += ti);
-    matvec(x, &mut tmp);
-    let res: Vec<f64> = b.iter().zip(&tmp).map(|(p, q)| p - q).collect();
-    let true_rel = det_dot(&res, &res).sqrt() / bnorm;
+    let true_rel = if inner {
+        rel
+    } else {
+        matvec(x, &mut tmp);
+        let res: Vec<f64> = b.iter().zip(&tmp).map(|(p, q)| p - q).collect();
+        det_dot(&res, &res).sqrt() / bnorm
+    };
     if rel > opts.tolerance {
         return Err(FerroxError::NotConverged { solver: format!("BiCGStab({l})"), iterations: its, residual: true_rel, tolerance: opts.tolerance });
     }
