@@ -32,7 +32,7 @@
 use crate::stencil::{lattice_number_density, rows_mut, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
 use crate::surface;
 use ferrox_core::amg::{Amg, AmgOptions};
-use ferrox_core::sparse::{bicgstab_l, bicgstab_l_mixed, bicgstab_l_with, BicgstabOptions, CsrMatrix};
+use ferrox_core::sparse::{bicgstab_l, bicgstab_l_mixed_in, bicgstab_l_with, fit_len, BicgstabOptions, CsrMatrix, Values32};
 use ferrox_core::vec3::{dot, norm, sub, Vec3};
 use ferrox_core::{FerroxError, Result};
 use rayon::prelude::*;
@@ -341,7 +341,18 @@ pub struct FluidSim {
     pub neighbours: NeighbourCache,
     /// The last step's stencils, whose arrays the next step refills.
     stencil_buffers: Stencils,
+    /// The last step's pressure matrix, its row blocks and its f32 values, whose arrays the
+    /// next step refills (at the 0.5 mm dome ~0.7 GB: fresh arrays cost a page fault per
+    /// 4 KiB and the kernel's zeroing every step).
+    pressure_buffers: PressureBuffers,
     amg_cache: Option<AmgCache>,
+}
+
+#[derive(Default)]
+struct PressureBuffers {
+    a: CsrMatrix,
+    blocks: Vec<RowBlock>,
+    v32: Values32,
 }
 
 impl FluidSim {
@@ -406,6 +417,7 @@ impl FluidSim {
             total_pressure_iterations: 0,
             neighbours: NeighbourCache::new(NEIGHBOUR_SKIN),
             stencil_buffers: Stencils::default(),
+            pressure_buffers: PressureBuffers::default(),
             amg_cache: None,
         })
     }
@@ -957,6 +969,7 @@ impl FluidSim {
             })
             .collect();
         let reducible = wall_rows.iter().flatten().all(|(coef, _)| coef.iter().all(|&(c, _)| !is_wall[c as usize]));
+        let mut pbuf = std::mem::take(&mut self.pressure_buffers);
         let (a, b, kept) = if reducible {
             let nk = kept.len();
             // a fluid row with its walls eliminated, sorted by reduced column, into `out`;
@@ -1020,23 +1033,25 @@ impl FluidSim {
             // the fluid rows built, reduced and laid out in blocks of consecutive rows (no
             // vector per row: at the 0.5 mm dome that was 200,000 rows built, then copied
             // reduced, then copied into the matrix)
-            let blocks: Vec<RowBlock> = kept
-                .par_chunks(256)
-                .map(|ks| {
-                    let (mut raw, mut out) = (Vec::new(), Vec::new());
-                    let mut blk = RowBlock::default();
-                    for &k in ks {
-                        let r = build_row(unknowns[k], &mut raw);
-                        let r = reduce_row(&raw, r, &mut out);
-                        blk.col.extend(out.iter().map(|e| e.0));
-                        blk.val.extend(out.iter().map(|e| e.1));
-                        blk.len.push(out.len());
-                        blk.rhs.push(r);
-                    }
-                    blk
-                })
-                .collect();
-            let (a, b) = csr_from_blocks(blocks);
+            const BLOCK_ROWS: usize = 256;
+            let blocks = &mut pbuf.blocks;
+            blocks.resize_with(kept.len().div_ceil(BLOCK_ROWS), RowBlock::default);
+            blocks.par_iter_mut().zip(kept.par_chunks(BLOCK_ROWS)).for_each(|(blk, ks)| {
+                let (mut raw, mut out) = (Vec::new(), Vec::new());
+                blk.col.clear();
+                blk.val.clear();
+                blk.len.clear();
+                blk.rhs.clear();
+                for &k in ks {
+                    let r = build_row(unknowns[k], &mut raw);
+                    let r = reduce_row(&raw, r, &mut out);
+                    blk.col.extend(out.iter().map(|e| e.0));
+                    blk.val.extend(out.iter().map(|e| e.1));
+                    blk.len.push(out.len());
+                    blk.rhs.push(r);
+                }
+            });
+            let (a, b) = csr_from_blocks(blocks, std::mem::take(&mut pbuf.a));
             (a, b, kept)
         } else {
             let rows: Vec<(Vec<(u32, f64)>, f64)> = unknowns
@@ -1058,7 +1073,7 @@ impl FluidSim {
             // solve that does not converge with it falls back to Jacobi from the same start,
             // so the preconditioner never decides whether a step succeeds
             let solved = match prm.pressure_preconditioner {
-                PressurePreconditioner::Jacobi => bicgstab_l_mixed(&a, &b, &mut psol, &prm.pressure),
+                PressurePreconditioner::Jacobi => bicgstab_l_mixed_in(&a, &b, &mut psol, &prm.pressure, &mut pbuf.v32),
                 PressurePreconditioner::JacobiF64 => bicgstab_l(&a, &b, &mut psol, &prm.pressure),
                 PressurePreconditioner::AmgReused(every) => {
                     let start = psol.clone();
@@ -1327,6 +1342,8 @@ impl FluidSim {
         self.total_pressure_iterations += rep.pressure_iterations as u64;
         self.last = rep;
         self.stencil_buffers = st;
+        pbuf.a = a;
+        self.pressure_buffers = pbuf;
         Ok(())
     }
 
@@ -1420,22 +1437,25 @@ struct RowBlock {
 }
 
 /// Blocks of consecutive rows as one CSR matrix and right-hand side (each block copied into
-/// its place in parallel).
-fn csr_from_blocks(blocks: Vec<RowBlock>) -> (CsrMatrix, Vec<f64>) {
+/// its place in parallel), in the arrays of `a` (its contents replaced).
+fn csr_from_blocks(blocks: &[RowBlock], a: CsrMatrix) -> (CsrMatrix, Vec<f64>) {
     let m: usize = blocks.iter().map(|b| b.len.len()).sum();
-    let mut row_ptr = Vec::with_capacity(m + 1);
+    let CsrMatrix { mut row_ptr, mut col, mut val, .. } = a;
+    row_ptr.clear();
+    row_ptr.reserve(m + 1);
     row_ptr.push(0usize);
     let mut offs = vec![0usize];
-    for b in &blocks {
+    for b in blocks {
         for &l in &b.len {
             row_ptr.push(row_ptr.last().unwrap() + l);
         }
         offs.push(*row_ptr.last().unwrap());
     }
     let nnz = *row_ptr.last().unwrap();
-    let mut col = vec![0u32; nnz];
-    let mut val = vec![0.0f64; nnz];
-    rows_mut(&mut col, &offs).into_par_iter().zip(rows_mut(&mut val, &offs)).zip(&blocks).for_each(|((c, v), b)| {
+    // (every entry is overwritten below, so only a longer array is extended)
+    fit_len(&mut col, nnz, 0);
+    fit_len(&mut val, nnz, 0.0);
+    rows_mut(&mut col, &offs).into_par_iter().zip(rows_mut(&mut val, &offs)).zip(blocks).for_each(|((c, v), b)| {
         c.copy_from_slice(&b.col);
         v.copy_from_slice(&b.val);
     });

@@ -188,10 +188,11 @@ pub struct PartialCellFft {
     /// Source (spread) and target (interpolation) weights, `3 s` per element.
     ws: Vec<f64>,
     wt: Vec<f64>,
-    /// Corrections by target row (CSR): `near_j` local sources, `near_t` exact minus grid.
-    near_start: Vec<usize>,
-    near_j: Vec<u32>,
-    near_t: Vec<[f64; 6]>,
+    /// Corrections by target row: local sources and exact minus grid. Kept as the rows were
+    /// built (one pair of arrays per element) instead of joined into one: joining copied
+    /// ~50 MB into fresh pages at every solve of the 0.5 mm dome (a page fault per 4 KiB),
+    /// while rows of this size come back from the allocator's free lists the next solve.
+    near: Vec<(Vec<u32>, Vec<[f64; 6]>)>,
     pub setup_seconds: f64,
 }
 
@@ -346,16 +347,6 @@ impl PartialCellFft {
                 (js, ts)
             })
             .collect();
-        let mut near_start = vec![0usize; n + 1];
-        for (i, (js, _)) in rows.iter().enumerate() {
-            near_start[i + 1] = near_start[i] + js.len();
-        }
-        let mut near_j = Vec::with_capacity(near_start[n]);
-        let mut near_t = Vec::with_capacity(near_start[n]);
-        for (js, ts) in rows {
-            near_j.extend(js);
-            near_t.extend(ts);
-        }
         Ok(PartialCellFft {
             full: full.start..full.end,
             partial: partial.start..partial.end,
@@ -366,16 +357,14 @@ impl PartialCellFft {
             len,
             ws,
             wt,
-            near_start,
-            near_j,
-            near_t,
+            near: rows,
             setup_seconds: t0.elapsed().as_secs_f64(),
         })
     }
 
     /// Corrected pairs stored (ordered, self pairs of partial boxes included).
     pub fn near_pairs(&self) -> usize {
-        self.near_j.len()
+        self.near.iter().map(|(js, _)| js.len()).sum()
     }
 
     /// Grid nodes (before the convolution's zero padding).
@@ -438,9 +427,9 @@ impl PartialCellFft {
                     acc[1] += f * node[1];
                     acc[2] += f * node[2];
                 });
-                for k in self.near_start[l]..self.near_start[l + 1] {
-                    let t = &self.near_t[k];
-                    let mj = m[self.global(self.near_j[k] as usize)];
+                let (js, ts) = &self.near[l];
+                for (&j, t) in js.iter().zip(ts) {
+                    let mj = m[self.global(j as usize)];
                     acc[0] += t[0] * mj[0] + t[3] * mj[1] + t[4] * mj[2];
                     acc[1] += t[3] * mj[0] + t[1] * mj[1] + t[5] * mj[2];
                     acc[2] += t[4] * mj[0] + t[5] * mj[1] + t[2] * mj[2];
