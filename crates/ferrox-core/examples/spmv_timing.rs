@@ -2,8 +2,7 @@
 //! Laplacian: `n` rows (default 200,000) of `k` entries (default 125) whose columns lie near
 //! the row's own index (a particle's neighbours, numbered in lattice order), against the
 //! same product summed in one running sum per row (the loop it replaced), and with the values
-//! stored as f32 (`matvec32`), its columns as u32 or as i16 offsets from the row (the rows
-//! whose columns allow it: all but the first and last few thousand of the lattice's wrap).
+//! stored as f32 (`matvec32`).
 //!
 //!     cargo run --release -p ferrox-core --example spmv_timing -- [n] [k]
 use ferrox_core::sparse::CsrMatrix;
@@ -59,19 +58,9 @@ fn main() {
     let mut t_old = Vec::new();
     let mut t_new = Vec::new();
     let mut t_32 = Vec::new();
-    let mut t_32u = Vec::new();
     let v32 = a.values32();
-    let nchunk = v32.near.len();
-    let near_share = v32.near.iter().filter(|&&b| b).count() as f64 / nchunk as f64;
-    let v32u = ferrox_core::sparse::Values32 { near: vec![false; nchunk], ..a.values32() };
     let mut y2 = vec![0.0; n];
-    let mut y3 = vec![0.0; n];
     for _ in 0..5 {
-        let t = Instant::now();
-        for _ in 0..reps {
-            a.matvec32(&v32u, &x, &mut y3);
-        }
-        t_32u.push(t.elapsed().as_secs_f64() / reps as f64);
         let t = Instant::now();
         for _ in 0..reps {
             a.matvec32(&v32, &x, &mut y2);
@@ -91,7 +80,6 @@ fn main() {
     t_old.sort_by(f64::total_cmp);
     t_new.sort_by(f64::total_cmp);
     t_32.sort_by(f64::total_cmp);
-    t_32u.sort_by(f64::total_cmp);
     let diff = y0.iter().zip(&y1).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     let scale = y0.iter().map(|a| a.abs()).fold(0.0, f64::max);
     let bytes = (a.nnz() * 12 + n * 16) as f64;
@@ -101,10 +89,6 @@ fn main() {
              t_new[2] * 1e3, bytes / t_new[2] / 1e9, t_old[2] / t_new[2], diff / scale);
     let diff32 = y2.iter().zip(&y1).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     let bytes32 = (a.nnz() * 8 + n * 24) as f64;
-    println!("f32 values, u32 columns: {:.2} ms ({:.1} GB/s), {:.2}x the f64 product; max difference {:.1e} of the largest entry",
-             t_32u[2] * 1e3, bytes32 / t_32u[2] / 1e9, t_new[2] / t_32u[2], diff32 / scale);
-    let same = y2.iter().zip(&y3).all(|(p, q)| p.to_bits() == q.to_bits());
-    let bytes16 = (a.nnz() * 6 + n * 24) as f64;
-    println!("f32 values, i16 column offsets ({:.0} % of the rows): {:.2} ms ({:.1} GB/s), {:.2}x the f64 product, {:.2}x u32 columns; bit for bit the same: {same}",
-             100.0 * near_share, t_32[2] * 1e3, bytes16 / t_32[2] / 1e9, t_new[2] / t_32[2], t_32u[2] / t_32[2]);
+    println!("f32 values: {:.2} ms ({:.1} GB/s), {:.2}x the f64 product; max difference {:.1e} of the largest entry",
+             t_32[2] * 1e3, bytes32 / t_32[2] / 1e9, t_new[2] / t_32[2], diff32 / scale);
 }

@@ -49,14 +49,11 @@ impl CsrMatrix {
     }
 
     /// [`Self::values32`] into `out`, reusing its arrays (a solve per step at the 0.5 mm dome
-    /// fills ~150 MB: fresh arrays cost a page fault per 4 KiB every step).
+    /// fills ~120 MB: fresh arrays cost a page fault per 4 KiB every step).
     pub fn values32_into(&self, out: &mut Values32) {
-        let nchunk = self.n.div_ceil(CHUNK);
         fit_len(&mut out.val, self.val.len(), 0.0);
         fit_len(&mut out.diag, self.n, 0.0);
-        fit_len(&mut out.delta, self.val.len(), 0);
-        fit_len(&mut out.near, nchunk, false);
-        let Values32 { val, diag, delta, near } = out;
+        let Values32 { val, diag } = out;
         // rows in parallel: the off-diagonal entries rounded, the diagonal entries zero, the
         // diagonal the row's sum less the rounded off-diagonal entries
         let rows = split_rows(val, &self.row_ptr);
@@ -75,24 +72,6 @@ impl CsrMatrix {
             }
             *d = sum - off;
         });
-        // each chunk of rows whose columns all lie within i16 of their row also gets the
-        // columns as those offsets (2 bytes per entry instead of 4)
-        let chunk_ptr: Vec<usize> = (0..=nchunk).map(|c| self.row_ptr[(c * CHUNK).min(self.n)]).collect();
-        split_rows(delta, &chunk_ptr).into_par_iter().zip(near.par_iter_mut()).enumerate().for_each(|(c, (dc, ok))| {
-            *ok = false;
-            let r0 = c * CHUNK;
-            let base = chunk_ptr[c];
-            for r in r0..((c + 1) * CHUNK).min(self.n) {
-                for p in self.row_ptr[r]..self.row_ptr[r + 1] {
-                    let off = self.col[p] as i64 - r as i64;
-                    if off < i16::MIN as i64 || off > i16::MAX as i64 {
-                        return;
-                    }
-                    dc[p - base] = off as i16;
-                }
-            }
-            *ok = true;
-        });
     }
     /// y = A~ x with A~ the matrix of [`Self::values32`] (f32 values off the diagonal, an f64
     /// diagonal, present for every row even where the pattern has none), in f64 arithmetic: the product streams 8 bytes per entry
@@ -101,39 +80,23 @@ impl CsrMatrix {
         assert_eq!(x.len(), self.n);
         assert_eq!(y.len(), self.n);
         assert_eq!(v32.val.len(), self.val.len());
-        assert_eq!(v32.near.len(), self.n.div_ceil(CHUNK));
         y.par_chunks_mut(CHUNK).enumerate().for_each(|(c, ys)| {
             let r0 = c * CHUNK;
-            if v32.near[c] {
-                for (k, yi) in ys.iter_mut().enumerate() {
-                    let r = r0 + k;
-                    let (a, b) = (self.row_ptr[r], self.row_ptr[r + 1]);
-                    *yi = row_dot32_near(&v32.val[a..b], &v32.delta[a..b], r, x) + v32.diag[r] * x[r];
-                }
-            } else {
-                for (k, yi) in ys.iter_mut().enumerate() {
-                    let r = r0 + k;
-                    let (a, b) = (self.row_ptr[r], self.row_ptr[r + 1]);
-                    *yi = row_dot32(&v32.val[a..b], &self.col[a..b], x) + v32.diag[r] * x[r];
-                }
+            for (k, yi) in ys.iter_mut().enumerate() {
+                let r = r0 + k;
+                let (a, b) = (self.row_ptr[r], self.row_ptr[r + 1]);
+                *yi = row_dot32(&v32.val[a..b], &self.col[a..b], x) + v32.diag[r] * x[r];
             }
         });
     }
 }
 
 /// A matrix's values for the f32 product ([`CsrMatrix::values32`]): the off-diagonal entries
-/// rounded (diagonal positions hold 0) and the diagonal in f64; and, for each chunk of rows
-/// whose columns all lie within 32,767 of their row (`near`), the columns as offsets from the
-/// row (`delta`; unspecified in the other chunks, whose products read the matrix's u32 columns).
-/// Particles numbered in lattice order keep their neighbours near in index (the 0.5 mm dome:
-/// at most 4,800 apart), so the product then streams 6 bytes per entry instead of 8. The two
-/// forms give the same sums in the same order: the result is the same bit for bit.
+/// rounded (diagonal positions hold 0) and the diagonal in f64.
 #[derive(Debug, Clone, Default)]
 pub struct Values32 {
     pub val: Vec<f32>,
     pub diag: Vec<f64>,
-    pub delta: Vec<i16>,
-    pub near: Vec<bool>,
 }
 
 /// Sets `v`'s length to `n`, keeping its allocation and (below `n`) its values: a buffer
@@ -171,28 +134,6 @@ fn row_dot32(val: &[f32], col: &[u32], x: &[f64]) -> f64 {
     let mut t = (s[0] + s[1]) + (s[2] + s[3]);
     for (v, c) in vt.iter().zip(ct) {
         t += *v as f64 * x[*c as usize];
-    }
-    t
-}
-
-/// [`row_dot32`] with the columns given as offsets from row `r` (the same sums in the same
-/// order).
-#[inline]
-fn row_dot32_near(val: &[f32], delta: &[i16], r: usize, x: &[f64]) -> f64 {
-    // (r + offset >= 0 by construction; a wrong one would wrap and fail the bounds check)
-    let at = |d: i16| (r as isize + d as isize) as usize;
-    let xs = x;
-    let mut s = [0.0f64; 4];
-    let (v4, vt) = val.split_at(val.len() & !3);
-    let (c4, ct) = delta.split_at(v4.len());
-    for (v, c) in v4.chunks_exact(4).zip(c4.chunks_exact(4)) {
-        for l in 0..4 {
-            s[l] += v[l] as f64 * xs[at(c[l])];
-        }
-    }
-    let mut t = (s[0] + s[1]) + (s[2] + s[3]);
-    for (v, c) in vt.iter().zip(ct) {
-        t += *v as f64 * xs[at(*c)];
     }
     t
 }
@@ -653,49 +594,19 @@ mod tests {
         }
     }
 
-    /// The f32 product reads columns as i16 offsets in the chunks of rows that allow it and
-    /// as u32 elsewhere, with the same result bit for bit: a matrix of 3 chunks whose middle
-    /// chunk has one entry 40,000 columns away.
+    /// f32 values filled into arrays that held a larger matrix's are the fresh ones, bit for
+    /// bit.
     #[test]
-    fn f32_product_with_column_offsets_is_the_same_bit_for_bit() {
-        let n = 2 * CHUNK + 40_500;
-        let (mut a, _) = random_system(n, 5);
-        // one entry of a row in the second chunk reaches 40,000 columns on
-        let r = CHUNK + 7;
-        let p = a.row_ptr[r];
-        a.col[p] = (r + 40_000) as u32;
-        let v32 = a.values32();
-        let nchunk = n.div_ceil(CHUNK);
-        assert_eq!(v32.near.len(), nchunk);
-        assert!(!v32.near[1], "the chunk with the far entry keeps u32 columns");
-        assert!(v32.near.iter().filter(|&&b| b).count() == nchunk - 1);
-        let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.61).sin() + 0.1).collect();
-        let (mut y_off, mut y_col) = (vec![0.0; n], vec![0.0; n]);
-        a.matvec32(&v32, &x, &mut y_off);
-        let all_u32 = Values32 { near: vec![false; nchunk], ..a.values32() };
-        a.matvec32(&all_u32, &x, &mut y_col);
-        for (r, (p, q)) in y_off.iter().zip(&y_col).enumerate() {
-            assert_eq!(p.to_bits(), q.to_bits(), "row {r}");
-        }
-        // and both are the f64 product to the f32 rounding of the values
-        let mut y64 = vec![0.0; n];
-        a.matvec(&x, &mut y64);
-        let gap = y64.iter().zip(&y_off).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
-        let scale = y64.iter().map(|v| v.abs()).fold(0.0, f64::max);
-        assert!(gap < 1e-6 * scale, "gap {gap} of {scale}");
-        // values filled into arrays that held a larger matrix's (far chunks and all) are the
-        // fresh ones
-        let (big, _) = random_system(n + 3 * CHUNK, 9);
-        let mut reused = a.values32();
-        big.values32_into(&mut reused);
-        reused.near.iter_mut().for_each(|b| *b = false);
+    fn f32_values_into_reused_arrays_are_the_fresh_ones() {
+        let (a, _) = random_system(3000, 5);
+        let (big, _) = random_system(5000, 9);
+        let fresh = a.values32();
+        let mut reused = big.values32();
         a.values32_into(&mut reused);
-        assert_eq!(reused.near, v32.near);
-        assert_eq!(reused.diag.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), v32.diag.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
-        assert_eq!(reused.val.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), v32.val.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
-        let mut y_re = vec![0.0; n];
-        a.matvec32(&reused, &x, &mut y_re);
-        assert!(y_re.iter().zip(&y_off).all(|(p, q)| p.to_bits() == q.to_bits()));
+        let bits32 = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let bits64 = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits32(&reused.val), bits32(&fresh.val));
+        assert_eq!(bits64(&reused.diag), bits64(&fresh.diag));
     }
 
     /// The refined solve meets the tolerance on the f64 matrix (checked here with a product
