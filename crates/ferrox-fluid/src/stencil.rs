@@ -446,6 +446,22 @@ impl Stencils {
         self.nbr.truncate(ne);
         self.w.resize(ne, 0.0);
         self.w.truncate(ne);
+        rows_mut(&mut self.nbr, ptr).into_par_iter().zip(rows_mut(&mut self.w, ptr)).enumerate().with_min_len(256).for_each(|(i, (nr, wr))| {
+            if nr.is_empty() {
+                return;
+            }
+            let mut m = 0;
+            for j in cands(i) {
+                let d = sub(x[j], x[i]);
+                let q2 = dot(d, d);
+                if q2 < r2 {
+                    nr[m] = j as u32;
+                    wr[m] = weight(q2.sqrt() / radius);
+                    m += 1;
+                }
+            }
+        });
+        let (ptr, nbr, w) = (&self.ptr, &self.nbr, &self.w);
         // MPS Laplacian factor 2 d / (lambda n0) in units of 1 / R^2, lambda and n0 of the
         // cubic lattice of the given spacing
         let mps_factor = {
@@ -475,40 +491,22 @@ impl Stencils {
         self.lin.truncate(n);
         self.has_lin.clear();
         self.has_lin.extend_from_slice(needs);
-        // one pass per particle: its neighbours and weights, then (for those with stencils)
-        // the fit while they are in cache (two passes before, the second gathering the
-        // neighbours' positions again)
-        let ptr = &self.ptr;
-        let lists = rows_mut(&mut self.nbr, ptr).into_par_iter().zip(rows_mut(&mut self.w, ptr));
-        let fits = rows_mut(&mut self.grad, ptr).into_par_iter().zip(rows_mut(&mut self.lap, ptr)).zip(self.order.par_iter_mut().zip(self.lin.par_iter_mut()));
-        lists.zip(fits).enumerate().with_min_len(64).for_each_init(
+        let rows = rows_mut(&mut self.grad, ptr).into_par_iter().zip(rows_mut(&mut self.lap, ptr)).zip(self.order.par_iter_mut().zip(self.lin.par_iter_mut()));
+        rows.enumerate().with_min_len(64).for_each_init(
             Vec::new,
-            |rel: &mut Vec<Vec3>, (i, ((nr, wr), ((g, l), (o, lin))))| {
-                if nr.is_empty() && !needs[i] {
-                    return;
-                }
-                let mut m = 0;
-                for j in cands(i) {
-                    let d = sub(x[j], x[i]);
-                    let q2 = dot(d, d);
-                    if q2 < r2 {
-                        nr[m] = j as u32;
-                        wr[m] = weight(q2.sqrt() / radius);
-                        m += 1;
-                    }
-                }
+            |rel: &mut Vec<Vec3>, (i, ((g, l), (o, lin)))| {
                 if !needs[i] {
                     g.iter_mut().for_each(|v| *v = [0.0; 3]);
                     l.iter_mut().for_each(|v| *v = 0.0);
                     return;
                 }
+                let rng = ptr[i]..ptr[i + 1];
                 rel.clear();
-                rel.extend(nr.iter().map(|&j| {
+                rel.extend(nbr[rng.clone()].iter().map(|&j| {
                     let d = sub(x[j as usize], x[i]);
                     [d[0] / radius, d[1] / radius, d[2] / radius]
                 }));
-                let w: &[f64] = wr;
-                *o = fit_one(rel, w, g, l, lin);
+                *o = fit_one(rel, &w[rng.clone()], g, l, lin);
                 if *o == 2 {
                     // the centre coefficient is -sum(l): it must be negative and dominant
                     let centre: f64 = l.iter().sum::<f64>();
@@ -516,7 +514,7 @@ impl Stencils {
                     if !(centre >= MIN_LAPLACIAN_DOMINANCE * off) {
                         // coefficients are per R^2 here (scaled below)
                         let c = mps_factor;
-                        for (lk, &wk) in l.iter_mut().zip(w) {
+                        for (lk, &wk) in l.iter_mut().zip(&w[rng]) {
                             *lk = c * wk;
                         }
                         *o = 3;
