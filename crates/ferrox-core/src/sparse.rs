@@ -51,8 +51,9 @@ impl CsrMatrix {
     /// [`Self::values32`] into `out`, reusing its arrays (a solve per step at the 0.5 mm dome
     /// fills ~120 MB: fresh arrays cost a page fault per 4 KiB every step).
     pub fn values32_into(&self, out: &mut Values32) {
-        fit_len(&mut out.val, self.val.len(), 0.0);
-        fit_len(&mut out.diag, self.n, 0.0);
+        // (resize keeps the allocation; every entry is overwritten below)
+        out.val.resize(self.val.len(), 0.0);
+        out.diag.resize(self.n, 0.0);
         let Values32 { val, diag } = out;
         // rows in parallel: the off-diagonal entries rounded, the diagonal entries zero, the
         // diagonal the row's sum less the rounded off-diagonal entries
@@ -97,16 +98,6 @@ impl CsrMatrix {
 pub struct Values32 {
     pub val: Vec<f32>,
     pub diag: Vec<f64>,
-}
-
-/// Sets `v`'s length to `n`, keeping its allocation and (below `n`) its values: a buffer
-/// refilled every step is then not touched twice.
-pub fn fit_len<T: Clone>(v: &mut Vec<T>, n: usize, fill: T) {
-    if v.len() < n {
-        v.resize(n, fill);
-    } else {
-        v.truncate(n);
-    }
 }
 
 /// Splits `v` into its CSR rows `ptr[r]..ptr[r + 1]` (to fill them in parallel).

@@ -32,7 +32,7 @@
 use crate::stencil::{lattice_number_density, rows_mut, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
 use crate::surface;
 use ferrox_core::amg::{Amg, AmgOptions};
-use ferrox_core::sparse::{bicgstab_l, bicgstab_l_mixed_in, bicgstab_l_with, fit_len, BicgstabOptions, CsrMatrix, Values32};
+use ferrox_core::sparse::{bicgstab_l, bicgstab_l_mixed_in, bicgstab_l_with, BicgstabOptions, CsrMatrix, Values32};
 use ferrox_core::vec3::{dot, norm, sub, Vec3};
 use ferrox_core::{FerroxError, Result};
 use rayon::prelude::*;
@@ -1453,8 +1453,8 @@ fn csr_from_blocks(blocks: &[RowBlock], a: CsrMatrix) -> (CsrMatrix, Vec<f64>) {
     }
     let nnz = *row_ptr.last().unwrap();
     // (every entry is overwritten below, so only a longer array is extended)
-    fit_len(&mut col, nnz, 0);
-    fit_len(&mut val, nnz, 0.0);
+    col.resize(nnz, 0);
+    val.resize(nnz, 0.0);
     rows_mut(&mut col, &offs).into_par_iter().zip(rows_mut(&mut val, &offs)).zip(blocks).for_each(|((c, v), b)| {
         c.copy_from_slice(&b.col);
         v.copy_from_slice(&b.val);
