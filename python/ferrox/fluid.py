@@ -146,23 +146,17 @@ def cylinder_walls(center, radius: float, height: float, spacing: float, layers:
 
 def cylinder_fluid(center, radius: float, depth: float, spacing: float) -> np.ndarray:
     """Fluid particles filling the cylinder of ``radius`` to ``depth`` above ``center``, on the
-    lattice of :func:`cylinder_walls`.
-
-    Each particle stands for the cell of side ``spacing`` around it, so its centre is kept at
-    least half a spacing inside the side wall, as the lattice's first layer is half a spacing
-    above the floor. A square lattice cut at the radius itself leaves centres within a quarter
-    spacing of the wall's surface; the step's wall guard then moves hundreds of them back
-    every step, into pairs closer than 0.9 spacing that keep the collision stabilizer firing
-    with the fluid at rest (docs/benchmarks.md, the dome's rim)."""
+    lattice of :func:`cylinder_walls`: cut at ``radius`` as the walls are, so that fluid and
+    walls fill the lattice with no gap between them (a fluid at rest is at rest; a cut half a
+    spacing further in leaves a ring of missing cells that the rim falls into at ~50 mm/s in
+    the dome's first steps, docs/benchmarks.md)."""
     c = _vec3("center", center)
     _scalar("radius", radius, lo=0.0, lo_open=True)
     _scalar("depth", depth, lo=0.0, lo_open=True)
     _scalar("spacing", spacing, lo=0.0, lo_open=True)
-    if radius <= 0.5 * spacing:
-        raise ValueError(f"invalid radius = {radius}: must exceed half the spacing ({0.5 * spacing})")
     pts = _lattice(c + np.array([-radius, -radius, 0.0]), c + np.array([radius, radius, depth]), spacing)
     rel = pts - c
-    return pts[np.hypot(rel[:, 0], rel[:, 1]) < radius - 0.5 * spacing]
+    return pts[np.hypot(rel[:, 0], rel[:, 1]) < radius]
 
 
 def droplet(radius: float, spacing: float, center=(0.0, 0.0, 0.0)) -> np.ndarray:

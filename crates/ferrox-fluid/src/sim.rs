@@ -44,8 +44,8 @@ thread_local! {
     static REDUCE_ACC: RefCell<(Vec<f64>, Vec<bool>, Vec<u32>)> = const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
 }
 
-/// The closest a fluid particle may come to a wall's surface, in spacings (see the wall guard).
-pub const WALL_GUARD: f64 = 0.25;
+/// The closest a fluid particle may come to a wall particle, in spacings (see the wall guard).
+pub const WALL_GUARD: f64 = 0.9;
 
 /// Default distance, in spacings, below which two approaching fluid particles collide (see
 /// `FluidParams::collision_distance`).
@@ -1246,45 +1246,53 @@ impl FluidSim {
         // Wall guard. Free-surface particles carry P = gamma kappa and no equation of their own,
         // so nothing in the pressure stops one that falls onto a wall (a splash landing, a surge
         // front running down onto the floor). A fluid particle may come no closer than
-        // WALL_GUARD spacings to a wall's surface (half a spacing beyond its outer particle
-        // layer, along the wall normal): it is put back to that distance and its velocity
-        // into the wall removed. Counted in the step report (`wall_guard`).
-        let half = 0.5 * prm.spacing;
-        let dmin = WALL_GUARD * prm.spacing;
+        // WALL_GUARD spacings to a wall particle: it is moved along that wall particle's
+        // normal until it is that far, and its velocity into the wall removed. Counted in the
+        // step report (`wall_guard`). Over a flat wall of lattice particles this keeps a fluid
+        // particle 0.4 spacing above the wall's surface (half a spacing beyond its outer
+        // layer) over a wall particle and 0.06 between four, and a fluid lattice point, a
+        // spacing from every wall lattice point, is never moved. (Until 2026-12-19 the guard
+        // measured the distance to the surface along the normal instead: where a square lattice
+        // is cut by a curved wall, a diagonal neighbour a full spacing away lies within a
+        // quarter spacing of its surface along the radial normal, and the guard moved hundreds
+        // of particles of a fluid at rest every step, docs/benchmarks.md.) The distance is
+        // continuous in the position, so a small drift gets a small correction.
+        let g = WALL_GUARD * prm.spacing;
         let mut guard = 0usize;
         for i in 0..n_real {
             if !fluid[i] {
                 continue;
             }
-            let mut worst: Option<(f64, Vec3)> = None;
-            for k in st.range(i) {
-                let j = st.nbr[k] as usize;
-                if fluid[j] {
-                    continue;
-                }
-                let nw = self.wall_normal[j];
-                let d = dot(sub(xnew[i], self.x[j]), nw) - half;
-                // only walls this particle is over (within a spacing of the normal line)
-                let along = sub(sub(xnew[i], self.x[j]), [nw[0] * (d + half), nw[1] * (d + half), nw[2] * (d + half)]);
-                if norm(along) > prm.spacing {
-                    continue;
-                }
-                if d < dmin && worst.map_or(true, |(w, _)| d < w) {
-                    worst = Some((d, nw));
-                }
-            }
-            if let Some((d, nw)) = worst {
-                guard += 1;
-                for c in 0..3 {
-                    xnew[i][c] += (dmin - d) * nw[c];
-                }
-                let un = dot(unew[i], nw);
-                if un < 0.0 {
-                    for c in 0..3 {
-                        unew[i][c] -= un * nw[c];
+            let mut moved = false;
+            // two sweeps: a move away from one wall particle can bring another (a corner) closer
+            for _ in 0..2 {
+                for k in st.range(i) {
+                    let j = st.nbr[k] as usize;
+                    if fluid[j] {
+                        continue;
                     }
+                    let rel = sub(xnew[i], self.x[j]);
+                    let r2 = dot(rel, rel);
+                    if r2 >= g * g {
+                        continue;
+                    }
+                    let nw = self.wall_normal[j];
+                    // the step s along nw with |rel + s nw| = g (r2 < g^2, so the root is real)
+                    let rn = dot(rel, nw);
+                    let s = -rn + (rn * rn - r2 + g * g).sqrt();
+                    for c in 0..3 {
+                        xnew[i][c] += s * nw[c];
+                    }
+                    let un = dot(unew[i], nw);
+                    if un < 0.0 {
+                        for c in 0..3 {
+                            unew[i][c] -= un * nw[c];
+                        }
+                    }
+                    moved = true;
                 }
             }
+            guard += moved as usize;
         }
         rep.wall_guard = guard;
         // back into the period box
