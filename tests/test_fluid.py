@@ -76,6 +76,52 @@ def test_checkpoint_continues_bit_for_bit(tmp_path):
     assert np.array_equal(a.pressure, b.pressure)
 
 
+def test_stencil_reuse_error_is_first_order_in_its_bound_and_resumes_bit_for_bit(tmp_path):
+    # the sloshing start at a small fixed step (particles move ~5e-4 spacing per step): with
+    # stencil_reuse = b a step keeps the last fitted stencils while no stencil has deformed by
+    # more than b spacings, so the operators' consistency error is of order b and so is the
+    # flow's departure from fitting every step. Measured after 60 steps: largest velocity
+    # difference 5.0e-4 (b = 1e-3, 40 steps reused) and 4.4e-3 (b = 1e-2, 57 reused) of the
+    # largest speed. Asserted: below b at each bound, and a ratio of 5-20 between them
+    # (first order: 10); a run resumed from a checkpoint inside a reuse continues bit for bit
+    x = fx.fluid_block(LO, HI, H)
+    v = np.zeros_like(x)
+    v[:, 0] = 0.05 * (x[:, 2] / HI[2])
+    w = fx.box_walls(LO, HI, H, layers=3, top=HI[2] + 2 * H)
+
+    def make(b):
+        return fx.FluidSimulation(x, w, spacing=H, velocities=v, dt=1e-4, pressure_tolerance=1e-12, stencil_reuse=b)
+
+    ref = make(0.0)
+    ref.run(steps=60)
+    assert ref.timings()["stencil_reuses"] == 0
+    umax = np.abs(ref.velocities).max()
+    err = {}
+    for b in (1e-3, 1e-2):
+        s = make(b)
+        s.run(steps=60)
+        assert s.timings()["stencil_reuses"] >= 30
+        err[b] = np.abs(s.velocities - ref.velocities).max() / umax
+        assert 0.0 < err[b] < b
+    assert 5.0 < err[1e-2] / err[1e-3] < 20.0
+    a = make(1e-2)
+    a.run(steps=25)
+    a.save_checkpoint(tmp_path / "c.npz")
+    a.run(steps=20)
+    b = make(1e-2)
+    b.load_checkpoint(tmp_path / "c.npz")
+    b.run(steps=20)
+    assert a.timings()["stencil_reuses"] >= 40
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.pressure, b.pressure)
+    for bad in (-1e-3, 0.2, float("nan")):
+        with pytest.raises(ValueError, match="stencil_reuse"):
+            make(bad)
+    with pytest.raises(ValueError, match="stencil_reuse"):
+        fx.FluidSimulation(x, None, spacing=H, stencil_reuse=1e-3, periodic=(True, False, False),
+                           bounds=((0.0, 0.0, 0.0), (0.06, 0.06, 0.2)))
+
+
 def test_reused_multigrid_gives_the_same_flow_and_resumes_bit_for_bit(tmp_path):
     # "amg:3": the hierarchy built at steps 0, 3, 6, ... and reused in between (rows matched
     # by particle). Same pressure equation to 1e-10, so after 7 steps the positions agree with

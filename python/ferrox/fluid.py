@@ -309,6 +309,13 @@ class FluidSimulation:
     and ``collision_restitution``: the collision stabilizer, an inelastic collision between
     two fluid particles that still approach each other closer than that distance (see
     docs/theory.md; counted per step as ``collisions`` in :meth:`last_report`);
+    ``stencil_reuse`` (in spacings, 0 to 0.1; 0, the default, fits every step): a step keeps
+    the last fitted WLSM stencils while no neighbour of any stencil has moved relative to its
+    centre by more than that since the fit (a translation keeps them exact; the bound controls
+    the deformation, and the operators' error is of that order); for small fixed steps, where
+    the fluid deforms by thousandths of a spacing per step; not with periodic axes (counted
+    as ``stencil_reuses`` in :meth:`timings`; checkpoints carry the fit's positions, so a
+    resumed run continues bit for bit);
     ``bounds``: a fluid particle leaving this box stops the run (default: the
     particles' box grown by 10 influence radii); ``periodic``: three booleans, the axes along
     which the domain repeats with the period ``bounds`` (required then; every particle, walls
@@ -324,7 +331,7 @@ class FluidSimulation:
                  max_pressure_iterations: int = 20000, pressure_preconditioner: str = "jacobi",
                  density_correction: float = 0.05,
                  collision_distance: float = COLLISION_DISTANCE, collision_restitution: float = COLLISION_RESTITUTION,
-                 bounds=None, periodic=(False, False, False), magnetics: FerrofluidMagnetics | None = None):
+                 stencil_reuse: float = 0.0, bounds=None, periodic=(False, False, False), magnetics: FerrofluidMagnetics | None = None):
         xf, _ = _points("fluid", fluid)
         if len(xf) == 0:
             raise ValueError("invalid fluid: no particles")
@@ -344,6 +351,7 @@ class FluidSimulation:
             dt_fixed = 0.0
         else:
             dt_fixed = _scalar("dt", dt, lo=0.0, lo_open=True)
+        _scalar("stencil_reuse", stencil_reuse, lo=0.0, hi=0.1)
         if not _pressure_preconditioner_ok(pressure_preconditioner):
             raise ValueError(f"invalid pressure_preconditioner = {pressure_preconditioner!r}: 'jacobi', 'jacobi-f64', 'amg' or 'amg:K' "
                              "(K >= 2: the multigrid hierarchy rebuilt every K steps, reused in between)")
@@ -375,7 +383,7 @@ class FluidSimulation:
             float(viscosity), float(surface_tension), _vec3("gravity", gravity), float(spacing), float(radius_factor),
             float(surface_threshold), dt_fixed, float(cfl), 0.125, 0.5, float(dt_max), float(pressure_tolerance),
             int(max_pressure_iterations), 2, float(density_correction), lo, hi, per,
-            float(collision_distance), float(collision_restitution), pressure_preconditioner)
+            float(collision_distance), float(collision_restitution), pressure_preconditioner, float(stencil_reuse))
         self.magnetics = magnetics
         if magnetics is not None:
             if not isinstance(magnetics, FerrofluidMagnetics):

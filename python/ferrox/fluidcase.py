@@ -45,6 +45,8 @@ class FluidSpec(_Strict):
     collision_distance: float = Field(fl.COLLISION_DISTANCE, ge=0.0, lt=1.0, description="collision stabilizer: distance / h "
                                       "below which approaching particles collide (0 = off)")
     collision_restitution: float = Field(fl.COLLISION_RESTITUTION, ge=0.0, le=1.0, description="restitution of those collisions")
+    stencil_reuse: float = Field(0.0, ge=0.0, le=0.1, description="keep the fitted WLSM stencils while no stencil has "
+                                 "deformed by more than this many spacings since its fit (0 = fit every step)")
 
 
 class GeometrySpec(_Strict):
@@ -205,7 +207,7 @@ def _simulation(case: FluidCase, x, w, v) -> fl.FluidSimulation:
     return fl.FluidSimulation(x, w, spacing=f.spacing, density=f.density, viscosity=f.viscosity,
                               surface_tension=f.surface_tension, gravity=case.gravity, velocities=v,
                               radius_factor=f.radius_factor, collision_distance=f.collision_distance,
-                              collision_restitution=f.collision_restitution, dt=r.dt, cfl=r.cfl, dt_max=r.dt_max,
+                              collision_restitution=f.collision_restitution, stencil_reuse=f.stencil_reuse, dt=r.dt, cfl=r.cfl, dt_max=r.dt_max,
                               pressure_tolerance=r.pressure_tolerance, pressure_preconditioner=r.pressure_preconditioner,
                               magnetics=_ferrofluid(case))
 

@@ -138,6 +138,13 @@ pub struct FluidParams {
     /// see it (a drop's oscillation and damping are unchanged to 1e-3 at 0.9).
     pub collision_distance: f64,
     pub collision_restitution: f64,
+    /// Stencil reuse bound, in spacings (0 = the stencils are fitted again every step). With
+    /// a bound b > 0 a step keeps the last fitted stencils (neighbour lists and operator
+    /// coefficients) while no two particles of any stencil have moved relative to each other
+    /// by more than b spacings since the fit; a translated neighbourhood keeps its
+    /// coefficients exactly, so what the bound controls is the deformation (the operators'
+    /// consistency error is of order b). Off with periodic axes.
+    pub stencil_reuse: f64,
     /// A fluid particle outside this box stops the run [m]; along a periodic axis the box is
     /// the period instead (particles leaving through one face come back through the other).
     pub bounds: (Vec3, Vec3),
@@ -188,6 +195,12 @@ impl FluidParams {
         }
         if !(self.collision_distance.is_finite() && self.collision_distance >= 0.0 && self.collision_distance < 1.0) {
             return Err(FerroxError::invalid("collision_distance", self.collision_distance, "0 <= distance / spacing < 1 (0 = off)"));
+        }
+        if !(self.stencil_reuse.is_finite() && self.stencil_reuse >= 0.0 && self.stencil_reuse <= 0.1) {
+            return Err(FerroxError::invalid("stencil_reuse", self.stencil_reuse, "0 <= relative move / spacing <= 0.1 (0 = fit every step)"));
+        }
+        if self.stencil_reuse > 0.0 && self.periodic.iter().any(|&p| p) {
+            return Err(FerroxError::invalid("stencil_reuse", self.stencil_reuse, "0 with periodic axes (their ghost copies are made anew every step)"));
         }
         if !(self.collision_restitution.is_finite() && self.collision_restitution >= 0.0 && self.collision_restitution <= 1.0) {
             return Err(FerroxError::invalid("collision_restitution", self.collision_restitution, "a number in [0, 1]"));
@@ -271,6 +284,28 @@ pub struct FluidState {
     pub p: Vec<f64>,
     pub time: f64,
     pub step: u64,
+    /// Positions the stencils in use were fitted at (empty: fit at the next step's positions).
+    /// With `stencil_reuse` the next steps depend on them, so a checkpoint carries them.
+    pub stencil_x: Vec<Vec3>,
+}
+
+/// The largest move of a stencil's neighbour relative to its centre since the stencils were
+/// fitted at `at` [m] (over the particles in `needs`; walls do not move).
+fn relative_move(st: &Stencils, x: &[Vec3], at: &[Vec3], needs: &[bool]) -> f64 {
+    let worst = (0..x.len())
+        .into_par_iter()
+        .with_min_len(1024)
+        .filter(|&i| needs[i])
+        .map(|i| {
+            let di = sub(x[i], at[i]);
+            st.range(i).fold(0.0f64, |m, k| {
+                let j = st.nbr[k] as usize;
+                let d = sub(sub(x[j], at[j]), di);
+                m.max(dot(d, d))
+            })
+        })
+        .reduce(|| 0.0, f64::max);
+    worst.sqrt()
 }
 
 /// Depth of every wall particle behind its wall's surface: half a spacing beyond the outermost
@@ -341,6 +376,14 @@ pub struct FluidSim {
     pub neighbours: NeighbourCache,
     /// The last step's stencils, whose arrays the next step refills.
     stencil_buffers: Stencils,
+    /// Positions `stencil_buffers` were fitted at, kept while `stencil_reuse` holds them
+    /// (empty otherwise).
+    stencil_at: Vec<Vec3>,
+    /// Whether `stencil_buffers` hold the stencils of `stencil_at` (false after `set_state`).
+    stencil_fresh: bool,
+    stencil_stats: StencilStats,
+    /// Steps that kept the last fitted stencils.
+    pub stencils_reused: u64,
     /// The last step's pressure matrix, its row blocks and its f32 values, whose arrays the
     /// next step refills (at the 0.5 mm dome ~0.7 GB: fresh arrays cost a page fault per
     /// 4 KiB and the kernel's zeroing every step).
@@ -417,6 +460,10 @@ impl FluidSim {
             total_pressure_iterations: 0,
             neighbours: NeighbourCache::new(NEIGHBOUR_SKIN),
             stencil_buffers: Stencils::default(),
+            stencil_at: Vec::new(),
+            stencil_fresh: false,
+            stencil_stats: StencilStats::default(),
+            stencils_reused: 0,
             pressure_buffers: PressureBuffers::default(),
             amg_cache: None,
         })
@@ -427,7 +474,7 @@ impl FluidSim {
     }
 
     pub fn state(&self) -> FluidState {
-        FluidState { x: self.x.clone(), u: self.u.clone(), p: self.p.clone(), time: self.time, step: self.step }
+        FluidState { x: self.x.clone(), u: self.u.clone(), p: self.p.clone(), time: self.time, step: self.step, stencil_x: self.stencil_at.clone() }
     }
 
     pub fn set_state(&mut self, s: FluidState) -> Result<()> {
@@ -435,6 +482,12 @@ impl FluidSim {
         if s.x.len() != n || s.u.len() != n || s.p.len() != n {
             return Err(FerroxError::invalid("state", format!("{} rows", s.x.len()), format!("{n} rows")));
         }
+        if !s.stencil_x.is_empty() && s.stencil_x.len() != n {
+            return Err(FerroxError::invalid("state.stencil_x", format!("{} rows", s.stencil_x.len()), format!("0 or {n} rows")));
+        }
+        // the buffers hold stencils of other positions: fitted again where the state's were
+        self.stencil_at = s.stencil_x;
+        self.stencil_fresh = false;
         self.x = s.x;
         self.u = s.u;
         self.p = s.p;
@@ -569,7 +622,28 @@ impl FluidSim {
         let fluid: Vec<bool> = self.kind.iter().map(|&k| k == FLUID).collect();
         let needs: Vec<bool> = (0..n).map(|i| fluid[i] && i < n_real).collect();
         let mut st = std::mem::take(&mut self.stencil_buffers);
-        let sstats = st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
+        let fresh = std::mem::replace(&mut self.stencil_fresh, false);
+        let sstats = if prm.stencil_reuse > 0.0 {
+            let mut at = std::mem::take(&mut self.stencil_at);
+            let mut ok = at.len() == n;
+            if ok && !fresh {
+                // restored from a checkpoint (or a step put back): the stencils the run was
+                // stepping with, fitted again at the positions they were fitted at
+                self.stencil_stats = st.rebuild(&at, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
+            }
+            ok = ok && relative_move(&st, &self.x, &at, &needs) <= prm.stencil_reuse * prm.spacing;
+            if ok {
+                self.stencils_reused += 1;
+            } else {
+                self.stencil_stats = st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
+                at.clone_from(&self.x);
+            }
+            self.stencil_at = at;
+            self.stencil_stats
+        } else {
+            self.stencil_at.clear();
+            st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours)
+        };
         rep.stencil = sstats;
         let t1 = Instant::now();
         let mut info = surface::detect(&self.x, &fluid, &st, self.n0, prm.surface_threshold, prm.spacing);
@@ -1350,6 +1424,7 @@ impl FluidSim {
         self.total_pressure_iterations += rep.pressure_iterations as u64;
         self.last = rep;
         self.stencil_buffers = st;
+        self.stencil_fresh = !self.stencil_at.is_empty();
         pbuf.a = a;
         self.pressure_buffers = pbuf;
         Ok(())

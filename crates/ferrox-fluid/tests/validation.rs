@@ -27,6 +27,7 @@ fn params(h: f64, gamma: f64, g: f64) -> FluidParams {
         density_correction: 0.05,
         collision_distance: ferrox_fluid::COLLISION_DISTANCE,
         collision_restitution: ferrox_fluid::COLLISION_RESTITUTION,
+        stencil_reuse: 0.0,
         bounds: ([-1.0; 3], [1.0; 3]),
         periodic: [false; 3],
     }
