@@ -180,7 +180,8 @@ def main():
              ("fluid_poiseuille", lambda: fluid.poiseuille(out=out)),
              ("ferrofluid_force", ferrofluid.force), ("ferrofluid_dome", lambda: ferrofluid.dome(out)),
              ("ferrofluid_equilibrium", ferrofluid.equilibrium), ("ferrofluid_hold", lambda: ferrofluid.hold(out)),
-             ("ferrofluid_hold_smooth", lambda: ferrofluid.hold(out, grouping="smooth"))]
+             ("ferrofluid_hold_smooth", lambda: ferrofluid.hold(out, grouping="smooth")),
+             ("ferrofluid_reuse_ensemble", ferrofluid.reuse_ensemble)]
     only = set(filter(None, a.only.split(",")))
     for name, fn in parts:
         if only and name not in only:

@@ -157,3 +157,38 @@ def equilibrium(spacing=1e-3, radius=0.02, depth=0.005, gap=0.010, t_end=0.6, vi
 def center_height_of(x, depth, spacing):
     from ferrox.fluidcase import center_height
     return center_height(x, depth, spacing)
+
+
+def reuse_ensemble(seeds=(0, 1, 2), bounds=(0.0, 1e-3), jitter=1e-6, t_end=0.01, spacing=1e-3) -> dict:
+    """Is stencil reuse's effect on the fixed-step dome inside the run's own spread? The dome
+    case (thesis Table 3.1) at ``spacing``, dt 2e-5 s, pressure tolerance 1e-10, to ``t_end``;
+    each seed moves every initial fluid coordinate by a uniform random amount of at most
+    ``jitter`` spacings (seed None: the lattice as built), and each start runs with every
+    stencil-reuse bound. Reports the centre height at the end per run, and per bound the mean
+    and the standard deviation over the starts."""
+    import time as _time
+    from ferrox.cases import ferrofluid_dome
+    from ferrox.config import load_case
+    from ferrox.fluidcase import _simulation, build
+    case = load_case(ferrofluid_dome().model_dump(exclude_none=True), [f"fluid.spacing={spacing}"])
+    x0, w, v = build(case)
+    rows = []
+    for seed in (None, *seeds):
+        x = x0.copy()
+        if seed is not None:
+            x += np.random.default_rng(seed).uniform(-jitter, jitter, x.shape) * spacing
+        for b in bounds:
+            case_b = case.model_copy(update={"fluid": case.fluid.model_copy(update={"stencil_reuse": b})})
+            sim = _simulation(case_b, x, w, v)
+            t0 = _time.perf_counter()
+            sim.run(until=t_end)
+            c = center_height_of(sim.positions, case.geometry.depth, spacing)
+            rows.append({"seed": seed, "stencil_reuse": b, "center_height_um": c * 1e6, "steps": sim.step,
+                         "stencils_reused": int(sim.timings().get("stencil_reuses", 0)),
+                         "wall_seconds": _time.perf_counter() - t0})
+            print(f"  seed {seed} b {b:g}: {c * 1e6:.2f} um, {rows[-1]['wall_seconds']:.0f} s", flush=True)
+    stats = {}
+    for b in bounds:
+        c = np.array([r["center_height_um"] for r in rows if r["stencil_reuse"] == b])
+        stats[f"{b:g}"] = {"mean_um": float(c.mean()), "std_um": float(c.std(ddof=1)), "runs": len(c)}
+    return {"jitter_spacings": jitter, "t_end_s": t_end, "spacing_m": spacing, "rows": rows, "by_bound": stats}
