@@ -14,7 +14,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_shipped_case_files_equal_the_builtins():
-    for name in ("dam_break", "hydrostatic_tank", "droplet"):
+    # (the fluid and ferrofluid cases; tests/test_powder_cases.py checks the powders'. Until
+    # 2026-12-20 the built-in ferrofluid_dome still had the pressure tolerance 1e-8 that the
+    # shipped file had changed to 1e-10)
+    for name in ("dam_break", "hydrostatic_tank", "droplet", "ferrofluid_dome", "ferrofluid_dome_coarse",
+                 "ferrofluid_study_base", "ferrofluid_study"):
         assert (ROOT / "cases" / f"{name}.toml").read_text() == \
             (ROOT / "python" / "ferrox" / "cases" / "files" / f"{name}.toml").read_text()
 
