@@ -313,7 +313,8 @@ class FluidSimulation:
     the last fitted WLSM stencils while no neighbour of any stencil has moved relative to its
     centre by more than that since the fit (a translation keeps them exact; the bound controls
     the deformation, and the operators' error is of that order); for small fixed steps, where
-    the fluid deforms by thousandths of a spacing per step; not with periodic axes (counted
+    the fluid deforms by thousandths of a spacing per step (on the ferrofluid dome 1e-3 put the
+    rise 10-14 % ahead from 15 to 30 ms, docs/validation.md); not with periodic axes (counted
     as ``stencil_reuses`` in :meth:`timings`; checkpoints carry the fit's positions, so a
     resumed run continues bit for bit); while stencils are reused the pressure matrix is
     assembled from the fit's positions and surface normals and kept from step to step until
