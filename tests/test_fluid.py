@@ -81,19 +81,16 @@ def test_stencil_reuse_error_is_first_order_in_its_bound_and_resumes_bit_for_bit
     # stencil_reuse = b a step keeps the last fitted stencils while no stencil has deformed by
     # more than b spacings, so the operators' consistency error is of order b and so is the
     # flow's departure from fitting every step. Measured after 60 steps: largest velocity
-    # difference 4.8e-4 (b = 1e-3, 40 steps reused) and 4.5e-3 (b = 1e-2, 57 reused) of the
+    # difference 5.0e-4 (b = 1e-3, 40 steps reused) and 4.4e-3 (b = 1e-2, 57 reused) of the
     # largest speed. Asserted: below b at each bound, and a ratio of 5-20 between them
-    # (first order: 10); a run resumed from a checkpoint inside a reuse continues bit for bit.
-    # While stencils are reused the pressure matrix is kept until a fit or a change of the
-    # Dirichlet set: the same run rebuilding it every step must give the same bits
+    # (first order: 10); a run resumed from a checkpoint inside a reuse continues bit for bit
     x = fx.fluid_block(LO, HI, H)
     v = np.zeros_like(x)
     v[:, 0] = 0.05 * (x[:, 2] / HI[2])
     w = fx.box_walls(LO, HI, H, layers=3, top=HI[2] + 2 * H)
 
-    def make(b, matrix_reuse=True):
-        return fx.FluidSimulation(x, w, spacing=H, velocities=v, dt=1e-4, pressure_tolerance=1e-12, stencil_reuse=b,
-                                  matrix_reuse=matrix_reuse)
+    def make(b):
+        return fx.FluidSimulation(x, w, spacing=H, velocities=v, dt=1e-4, pressure_tolerance=1e-12, stencil_reuse=b)
 
     ref = make(0.0)
     ref.run(steps=60)
@@ -104,15 +101,9 @@ def test_stencil_reuse_error_is_first_order_in_its_bound_and_resumes_bit_for_bit
         s = make(b)
         s.run(steps=60)
         assert s.timings()["stencil_reuses"] >= 30
-        assert s.timings()["matrix_reuses"] >= 20
         err[b] = np.abs(s.velocities - ref.velocities).max() / umax
         assert 0.0 < err[b] < b
     assert 5.0 < err[1e-2] / err[1e-3] < 20.0
-    rebuilt = make(1e-2, matrix_reuse=False)
-    rebuilt.run(steps=60)
-    assert rebuilt.timings()["matrix_reuses"] == 0
-    assert np.array_equal(rebuilt.positions, s.positions)
-    assert np.array_equal(rebuilt.pressure, s.pressure)
     a = make(1e-2)
     a.run(steps=25)
     a.save_checkpoint(tmp_path / "c.npz")

@@ -314,12 +314,9 @@ class FluidSimulation:
     centre by more than that since the fit (a translation keeps them exact; the bound controls
     the deformation, and the operators' error is of that order); for small fixed steps, where
     the fluid deforms by thousandths of a spacing per step (on the ferrofluid dome 1e-3 put the
-    rise 10-14 % ahead from 15 to 30 ms, docs/validation.md); not with periodic axes (counted
+    rise 4-12 % ahead from 10 to 20 ms, docs/validation.md); not with periodic axes (counted
     as ``stencil_reuses`` in :meth:`timings`; checkpoints carry the fit's positions, so a
-    resumed run continues bit for bit); while stencils are reused the pressure matrix is
-    assembled from the fit's positions and surface normals and kept from step to step until
-    the next fit or a change of the free-surface set (``matrix_reuses`` in :meth:`timings`);
-    ``matrix_reuse=False`` rebuilds it every step, bit for bit the same results (a check);
+    resumed run continues bit for bit);
     ``bounds``: a fluid particle leaving this box stops the run (default: the
     particles' box grown by 10 influence radii); ``periodic``: three booleans, the axes along
     which the domain repeats with the period ``bounds`` (required then; every particle, walls
@@ -335,7 +332,7 @@ class FluidSimulation:
                  max_pressure_iterations: int = 20000, pressure_preconditioner: str = "jacobi",
                  density_correction: float = 0.05,
                  collision_distance: float = COLLISION_DISTANCE, collision_restitution: float = COLLISION_RESTITUTION,
-                 stencil_reuse: float = 0.0, matrix_reuse: bool = True, bounds=None, periodic=(False, False, False), magnetics: FerrofluidMagnetics | None = None):
+                 stencil_reuse: float = 0.0, bounds=None, periodic=(False, False, False), magnetics: FerrofluidMagnetics | None = None):
         xf, _ = _points("fluid", fluid)
         if len(xf) == 0:
             raise ValueError("invalid fluid: no particles")
@@ -356,8 +353,6 @@ class FluidSimulation:
         else:
             dt_fixed = _scalar("dt", dt, lo=0.0, lo_open=True)
         _scalar("stencil_reuse", stencil_reuse, lo=0.0, hi=0.1)
-        if not isinstance(matrix_reuse, (bool, np.bool_)):
-            raise ValueError(f"invalid matrix_reuse = {matrix_reuse!r}: True or False")
         if not _pressure_preconditioner_ok(pressure_preconditioner):
             raise ValueError(f"invalid pressure_preconditioner = {pressure_preconditioner!r}: 'jacobi', 'jacobi-f64', 'amg' or 'amg:K' "
                              "(K >= 2: the multigrid hierarchy rebuilt every K steps, reused in between)")
@@ -389,8 +384,7 @@ class FluidSimulation:
             float(viscosity), float(surface_tension), _vec3("gravity", gravity), float(spacing), float(radius_factor),
             float(surface_threshold), dt_fixed, float(cfl), 0.125, 0.5, float(dt_max), float(pressure_tolerance),
             int(max_pressure_iterations), 2, float(density_correction), lo, hi, per,
-            float(collision_distance), float(collision_restitution), pressure_preconditioner, float(stencil_reuse),
-            bool(matrix_reuse))
+            float(collision_distance), float(collision_restitution), pressure_preconditioner, float(stencil_reuse))
         self.magnetics = magnetics
         if magnetics is not None:
             if not isinstance(magnetics, FerrofluidMagnetics):
@@ -473,9 +467,7 @@ class FluidSimulation:
     def timings(self) -> dict:
         """Accumulated seconds per phase (stencils, surface, assembly, pressure_solve, update,
         run), and counts: pressure_iterations, steps, neighbour_searches and neighbour_reuses
-        (steps whose neighbour candidates were searched anew / kept from an earlier step),
-        stencil_reuses and matrix_reuses (steps that kept the last fitted stencils / the last
-        pressure matrix, see ``stencil_reuse``)."""
+        (steps whose neighbour candidates were searched anew / kept from an earlier step)."""
         return self._sim.timings()
 
     @property

@@ -145,12 +145,6 @@ pub struct FluidParams {
     /// coefficients exactly, so what the bound controls is the deformation (the operators'
     /// consistency error is of order b). Off with periodic axes.
     pub stencil_reuse: f64,
-    /// With `stencil_reuse`, keep the pressure matrix too while the stencils and the set of
-    /// Dirichlet particles are those it was built with, and form only the right-hand side.
-    /// While stencils are reused the matrix is assembled from the fit's geometry (positions
-    /// and surface normals at the fit), so a kept matrix is bit for bit the one a rebuild
-    /// would give; false only to check that.
-    pub pressure_matrix_reuse: bool,
     /// A fluid particle outside this box stops the run [m]; along a periodic axis the box is
     /// the period instead (particles leaving through one face come back through the other).
     pub bounds: (Vec3, Vec3),
@@ -293,9 +287,6 @@ pub struct FluidState {
     /// Positions the stencils in use were fitted at (empty: fit at the next step's positions).
     /// With `stencil_reuse` the next steps depend on them, so a checkpoint carries them.
     pub stencil_x: Vec<Vec3>,
-    /// Surface normals at the fit (the pressure rows' geometry while stencils are reused);
-    /// empty when `stencil_x` is.
-    pub stencil_normal: Vec<Vec3>,
 }
 
 /// The largest move of a stencil's neighbour relative to its centre since the stencils were
@@ -393,14 +384,6 @@ pub struct FluidSim {
     stencil_stats: StencilStats,
     /// Steps that kept the last fitted stencils.
     pub stencils_reused: u64,
-    /// Surface normals at the fit of `stencil_at` (empty otherwise).
-    stencil_normal: Vec<Vec3>,
-    /// Counts the stencil fits; the pressure matrix in `pressure_buffers` was built with the
-    /// fit `matrix_epoch` holds (and the Dirichlet set in `surface`), if any.
-    stencil_epoch: u64,
-    matrix_epoch: Option<u64>,
-    /// Steps whose pressure matrix was kept from the step before (`pressure_matrix_reuse`).
-    pub matrices_reused: u64,
     /// The last step's pressure matrix, its row blocks and its f32 values, whose arrays the
     /// next step refills (at the 0.5 mm dome ~0.7 GB: fresh arrays cost a page fault per
     /// 4 KiB and the kernel's zeroing every step).
@@ -481,10 +464,6 @@ impl FluidSim {
             stencil_fresh: false,
             stencil_stats: StencilStats::default(),
             stencils_reused: 0,
-            stencil_normal: Vec::new(),
-            stencil_epoch: 0,
-            matrix_epoch: None,
-            matrices_reused: 0,
             pressure_buffers: PressureBuffers::default(),
             amg_cache: None,
         })
@@ -495,15 +474,7 @@ impl FluidSim {
     }
 
     pub fn state(&self) -> FluidState {
-        FluidState {
-            x: self.x.clone(),
-            u: self.u.clone(),
-            p: self.p.clone(),
-            time: self.time,
-            step: self.step,
-            stencil_x: self.stencil_at.clone(),
-            stencil_normal: self.stencil_normal.clone(),
-        }
+        FluidState { x: self.x.clone(), u: self.u.clone(), p: self.p.clone(), time: self.time, step: self.step, stencil_x: self.stencil_at.clone() }
     }
 
     pub fn set_state(&mut self, s: FluidState) -> Result<()> {
@@ -514,14 +485,9 @@ impl FluidSim {
         if !s.stencil_x.is_empty() && s.stencil_x.len() != n {
             return Err(FerroxError::invalid("state.stencil_x", format!("{} rows", s.stencil_x.len()), format!("0 or {n} rows")));
         }
-        if !s.stencil_normal.is_empty() && s.stencil_normal.len() != s.stencil_x.len() {
-            return Err(FerroxError::invalid("state.stencil_normal", format!("{} rows", s.stencil_normal.len()), format!("0 or as many as stencil_x ({})", s.stencil_x.len())));
-        }
         // the buffers hold stencils of other positions: fitted again where the state's were
         self.stencil_at = s.stencil_x;
-        self.stencil_normal = s.stencil_normal;
         self.stencil_fresh = false;
-        self.matrix_epoch = None;
         self.x = s.x;
         self.u = s.u;
         self.p = s.p;
@@ -664,36 +630,26 @@ impl FluidSim {
                 // restored from a checkpoint (or a step put back): the stencils the run was
                 // stepping with, fitted again at the positions they were fitted at
                 self.stencil_stats = st.rebuild(&at, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
-                self.stencil_epoch += 1;
             }
             ok = ok && relative_move(&st, &self.x, &at, &needs) <= prm.stencil_reuse * prm.spacing;
             if ok {
                 self.stencils_reused += 1;
             } else {
                 self.stencil_stats = st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
-                self.stencil_epoch += 1;
                 at.clone_from(&self.x);
-                // (the normals at the fit are this step's, set below)
-                self.stencil_normal.clear();
             }
             self.stencil_at = at;
             self.stencil_stats
         } else {
             self.stencil_at.clear();
-            self.stencil_normal.clear();
-            self.stencil_epoch += 1;
             st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours)
         };
-        let reuse = prm.stencil_reuse > 0.0;
         rep.stencil = sstats;
         let t1 = Instant::now();
         let mut info = surface::detect(&self.x, &fluid, &st, self.n0, prm.surface_threshold, prm.spacing);
         (n_real..n).for_each(|g| info.surface[g] = info.surface[origin[g]]);
         copy_ghosts3(&mut info.normal);
         copy_ghosts(&mut info.number_density);
-        if reuse && self.stencil_normal.len() != n {
-            self.stencil_normal.clone_from(&info.normal);
-        }
         let (mut kappa, kfail) = if prm.surface_tension > 0.0 { surface::curvature(&self.x, &info, &st, prm.spacing) } else { (vec![0.0; n], 0) };
         copy_ghosts(&mut kappa);
         // interior particles without a Laplacian cannot carry the Poisson equation: treat them
@@ -948,13 +904,6 @@ impl FluidSim {
         // first fluid unknown
         let pinned = if dirichlet[..n_real].iter().any(|&d| d) { usize::MAX } else { unknowns.iter().copied().find(|&i| fluid[i]).unwrap_or(usize::MAX) };
         // one unknown's row (entries on the unknowns, right-hand side), written into `row`
-        // The matrix's geometry: while stencils are reused, the positions and surface normals
-        // at their fit (consistent with the stencils' coefficients, to order stencil_reuse, as
-        // the operators are), so that the matrix changes only with a fit or the Dirichlet set
-        // and a kept one is exactly what a rebuild gives. The right-hand side's velocities,
-        // forces and surface values are this step's.
-        let xa: &[Vec3] = if reuse { &self.stencil_at } else { &self.x };
-        let na: &[Vec3] = if reuse { &self.stencil_normal } else { &info.normal };
         let build_row = |i: usize, row: &mut Vec<(u32, f64)>| -> f64 {
             row.clear();
             let mut diag = 0.0;
@@ -972,8 +921,8 @@ impl FluidSim {
                 let delta = 0.5 * prm.spacing;
                 rhs = pfix[i];
                 diag = 1.0;
-                if let Some(cs) = st.linear_gradient_coefficients(xa, i) {
-                    let nrm = na[i];
+                if let Some(cs) = st.linear_gradient_coefficients(&self.x, i) {
+                    let nrm = info.normal[i];
                     let vs: Vec<f64> = cs.iter().map(|c| delta * dot(*c, nrm)).collect();
                     // a sparse neighbourhood (a splash, the tip of a sheet) makes the
                     // offset term dominate the row and its pressure swing: there the value
@@ -1033,7 +982,7 @@ impl FluidSim {
                         if !fluid[j] {
                             continue;
                         }
-                        let dx = sub(xa[i], xa[j]);
+                        let dx = sub(self.x[i], self.x[j]);
                         // the whole neighbourhood: the stencil's own weights, positive for
                         // every neighbour in it (recomputing the distance can round a
                         // neighbour at the rim to q = 1, weight 0, and leave none)
@@ -1095,39 +1044,7 @@ impl FluidSim {
             .collect();
         let reducible = wall_rows.iter().flatten().all(|(coef, _)| coef.iter().all(|&(c, _)| !is_wall[c as usize]));
         let mut pbuf = std::mem::take(&mut self.pressure_buffers);
-        // the last step's matrix is this step's when it was built with the same fit and
-        // Dirichlet set (the unknowns, their order and every coefficient follow from those)
-        let keep_matrix = reuse
-            && prm.pressure_matrix_reuse
-            && reducible
-            && self.matrix_epoch == Some(self.stencil_epoch)
-            && self.surface[..] == dirichlet[..]
-            && pbuf.a.n == kept.len();
-        // the fluid rows are built in blocks of consecutive rows (no vector per row: at the
-        // 0.5 mm dome that was 200,000 rows built, then copied reduced, then copied into the
-        // matrix)
-        const BLOCK_ROWS: usize = 256;
-        let (a, b, kept) = if keep_matrix {
-            // the right-hand sides only, each as `reduce_row` forms it (the same operations in
-            // the same order)
-            let blocks = &mut pbuf.blocks;
-            blocks.resize_with(kept.len().div_ceil(BLOCK_ROWS), RowBlock::default);
-            blocks.par_iter_mut().zip(kept.par_chunks(BLOCK_ROWS)).for_each(|(blk, ks)| {
-                let mut raw = Vec::new();
-                blk.rhs.clear();
-                for &k in ks {
-                    let mut r = build_row(unknowns[k], &mut raw);
-                    for &(c, v) in &raw {
-                        if let Some((_, rw)) = &wall_rows[c as usize] {
-                            r -= v * rw;
-                        }
-                    }
-                    blk.rhs.push(r);
-                }
-            });
-            let b: Vec<f64> = blocks.iter().flat_map(|b| b.rhs.iter().copied()).collect();
-            (std::mem::take(&mut pbuf.a), b, kept)
-        } else if reducible {
+        let (a, b, kept) = if reducible {
             let nk = kept.len();
             // a fluid row with its walls eliminated, sorted by reduced column, into `out`;
             // returns its right-hand side
@@ -1187,7 +1104,10 @@ impl FluidSim {
                     rhs
                 })
             };
-            // the fluid rows built, reduced and laid out in blocks
+            // the fluid rows built, reduced and laid out in blocks of consecutive rows (no
+            // vector per row: at the 0.5 mm dome that was 200,000 rows built, then copied
+            // reduced, then copied into the matrix)
+            const BLOCK_ROWS: usize = 256;
             let blocks = &mut pbuf.blocks;
             blocks.resize_with(kept.len().div_ceil(BLOCK_ROWS), RowBlock::default);
             blocks.par_iter_mut().zip(kept.par_chunks(BLOCK_ROWS)).for_each(|(blk, ks)| {
@@ -1505,8 +1425,6 @@ impl FluidSim {
         self.last = rep;
         self.stencil_buffers = st;
         self.stencil_fresh = !self.stencil_at.is_empty();
-        self.matrix_epoch = (reuse && reducible).then_some(self.stencil_epoch);
-        self.matrices_reused += keep_matrix as u64;
         pbuf.a = a;
         self.pressure_buffers = pbuf;
         Ok(())

@@ -28,7 +28,6 @@ fn params(h: f64, gamma: f64, g: f64) -> FluidParams {
         collision_distance: ferrox_fluid::COLLISION_DISTANCE,
         collision_restitution: ferrox_fluid::COLLISION_RESTITUTION,
         stencil_reuse: 0.0,
-        pressure_matrix_reuse: true,
         bounds: ([-1.0; 3], [1.0; 3]),
         periodic: [false; 3],
     }

@@ -21,7 +21,7 @@ impl FluidSim {
     /// domain for wall particles (rows of fluid particles are ignored); `dt` > 0 fixes the
     /// step, `dt` = 0 selects the adaptive step with (cfl, viscous, capillary, dt_max).
     #[new]
-    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, density_correction, bounds_lo, bounds_hi, periodic=(false, false, false), collision_distance=fl::COLLISION_DISTANCE, collision_restitution=fl::COLLISION_RESTITUTION, pressure_preconditioner="jacobi", stencil_reuse=0.0, matrix_reuse=true))]
+    #[pyo3(signature = (positions, velocities, kind, wall_normals, density, viscosity, surface_tension, gravity, spacing, radius_factor, surface_threshold, dt, cfl, viscous, capillary, dt_max, tolerance, max_iterations, ell, density_correction, bounds_lo, bounds_hi, periodic=(false, false, false), collision_distance=fl::COLLISION_DISTANCE, collision_restitution=fl::COLLISION_RESTITUTION, pressure_preconditioner="jacobi", stencil_reuse=0.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         positions: PyReadonlyArray2<f64>,
@@ -51,7 +51,6 @@ impl FluidSim {
         collision_restitution: f64,
         pressure_preconditioner: &str,
         stencil_reuse: f64,
-        matrix_reuse: bool,
     ) -> PyResult<Self> {
         let pressure_preconditioner = match pressure_preconditioner {
             "jacobi" => fl::PressurePreconditioner::Jacobi,
@@ -82,7 +81,6 @@ impl FluidSim {
             collision_distance,
             collision_restitution,
             stencil_reuse,
-            pressure_matrix_reuse: matrix_reuse,
             bounds: (vec3("bounds_lo", &bounds_lo)?, vec3("bounds_hi", &bounds_hi)?),
             periodic: [periodic.0, periodic.1, periodic.2],
         };
@@ -260,8 +258,6 @@ impl FluidSim {
         d.set_item("neighbour_reuses", self.sim.neighbours.reuses)?;
         // steps that kept the last fitted stencils (`stencil_reuse`)
         d.set_item("stencil_reuses", self.sim.stencils_reused)?;
-        // steps that kept the last pressure matrix (with stencil reuse)
-        d.set_item("matrix_reuses", self.sim.matrices_reused)?;
         Ok(d)
     }
 
@@ -275,7 +271,6 @@ impl FluidSim {
         d.set_item("time", s.time)?;
         d.set_item("step", s.step)?;
         d.set_item("stencil_x", out3(py, s.stencil_x))?;
-        d.set_item("stencil_normal", out3(py, s.stencil_normal))?;
         d.set_item("run_seconds", self.run_seconds)?;
         if let Some(m) = &self.magnetics {
             let ms = m.state();
@@ -296,21 +291,7 @@ impl FluidSim {
             Some(v) => rows3("stencil_x", &v.extract::<PyReadonlyArray2<f64>>()?)?,
             None => Vec::new(),
         };
-        // (and those written before the pressure matrix was kept lack the fit's normals: the
-        // next step takes its own)
-        let stencil_normal = match state.get_item("stencil_normal")? {
-            Some(v) => rows3("stencil_normal", &v.extract::<PyReadonlyArray2<f64>>()?)?,
-            None => Vec::new(),
-        };
-        let s = fl::FluidState {
-            x: rows3("x", &x)?,
-            u: rows3("u", &u)?,
-            p: p.as_array().to_vec(),
-            time: get("time")?.extract()?,
-            step: get("step")?.extract()?,
-            stencil_x,
-            stencil_normal,
-        };
+        let s = fl::FluidState { x: rows3("x", &x)?, u: rows3("u", &u)?, p: p.as_array().to_vec(), time: get("time")?.extract()?, step: get("step")?.extract()?, stencil_x };
         let run_seconds: f64 = get("run_seconds")?.extract()?;
         let mag = match self.magnetics.is_some() {
             true => {

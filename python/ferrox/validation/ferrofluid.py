@@ -185,7 +185,6 @@ def reuse_ensemble(seeds=(0, 1, 2), bounds=(0.0, 1e-3), jitter=1e-6, t_end=0.01,
             c = center_height_of(sim.positions, case.geometry.depth, spacing)
             rows.append({"seed": seed, "stencil_reuse": b, "center_height_um": c * 1e6, "steps": sim.step,
                          "stencils_reused": int(sim.timings()["stencil_reuses"]),
-                         "matrices_reused": int(sim.timings()["matrix_reuses"]),
                          "wall_seconds": _time.perf_counter() - t0})
             print(f"  seed {seed} b {b:g}: {c * 1e6:.2f} um, {rows[-1]['wall_seconds']:.0f} s", flush=True)
     stats = {}
