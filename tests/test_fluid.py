@@ -154,6 +154,34 @@ def test_reused_multigrid_gives_the_same_flow_and_resumes_bit_for_bit(tmp_path):
             make(bad)
 
 
+def test_ssor_pressure_preconditioner_gives_the_same_flow_in_fewer_applications():
+    # the same dam break's first steps: block SSOR (one, two and three blocks) solves the same
+    # pressure equation to 1e-10, so after 5 steps the positions agree with Jacobi's to the
+    # solves' tolerance (1e-9 of the column's height); one block in under half Jacobi's
+    # operator applications (each a forward and a backward sweep, about one product's work),
+    # more blocks (block Jacobi between them) in more than one block, still fewer than Jacobi
+    from ferrox.validation.fluid import dam_break_setup
+
+    def make(pc):
+        fluid, walls, h = dam_break_setup(0.05, 12, 6)
+        return fx.FluidSimulation(fluid, walls, spacing=h, dt=2e-4, pressure_tolerance=1e-10, pressure_preconditioner=pc)
+
+    j = make("jacobi")
+    j.run(steps=5)
+    its = {}
+    for pc in ("ssor:1", "ssor", "ssor:3"):
+        s = make(pc)
+        s.run(steps=5)
+        assert np.abs(s.positions - j.positions).max() < 1e-9 * 0.1, pc
+        its[pc] = s.timings()["pressure_iterations"]
+    jits = j.timings()["pressure_iterations"]
+    assert its["ssor:1"] < jits / 2, (its, jits)
+    assert its["ssor:1"] <= its["ssor"] <= its["ssor:3"] < jits, (its, jits)
+    for bad in ("ssor:0", "ssor:x", "ssor:", "ssor:2000"):
+        with pytest.raises(ValueError, match="pressure_preconditioner"):
+            make(bad)
+
+
 def test_instability_stops_with_the_last_good_state():
     # a time step far beyond the CFL limit for a fast jet: particles leave the bounds
     x = fx.fluid_block(LO, HI, H)

@@ -509,6 +509,327 @@ fn bicgstab_core(n: usize, matvec: &(dyn Fn(&[f64], &mut [f64]) + Sync), b: &[f6
     Ok(KrylovReport { iterations: its, relative_residual: true_rel, history })
 }
 
+/// A matrix laid out for the sweeps of block SSOR ([`bicgstab_l_ssor_in`]), kept by the caller
+/// between solves (its arrays are reused). `blocks` ranges of consecutive rows (about equal
+/// in entries), SSOR within each and block Jacobi across. The values are rounded to f32 as
+/// [`CsrMatrix::values32`] rounds them (each row's sum kept by its f64 diagonal). The forward
+/// sweep's entries (per row, those across blocks, then the lower triangle's in increasing
+/// column) and the backward sweep's (rows in decreasing order, each row's upper triangle in
+/// decreasing column) are stored apart in the order the sweeps read them: a sweep then streams
+/// exactly its half of the matrix, where on the rows as stored it pulled in the other half's
+/// cache lines too (interleaved row by row) and cost about what a whole product does.
+#[derive(Debug, Clone, Default)]
+pub struct SsorBuffers {
+    blocks: Vec<(usize, usize)>,
+    f_ptr: Vec<usize>,
+    /// Per row, how many of its forward entries (the first) lie in other blocks.
+    f_cross: Vec<u32>,
+    f_val: Vec<f32>,
+    f_col: Vec<u32>,
+    /// `b_ptr[k]..b_ptr[k + 1]`: the entries of row `n - 1 - k`.
+    b_ptr: Vec<usize>,
+    b_val: Vec<f32>,
+    b_col: Vec<u32>,
+    /// omega / d_r and (2 / omega - 1) d_r of the rounded rows' diagonal d_r.
+    inv_d: Vec<f64>,
+    k: Vec<f64>,
+}
+
+impl SsorBuffers {
+    /// Lays out `a` for SSOR with relaxation `omega` over `nblocks` blocks; an error names a
+    /// zero or non-finite diagonal.
+    fn fill(&mut self, a: &CsrMatrix, omega: f64, nblocks: usize) -> Result<()> {
+        let n = a.n;
+        // blocks of about equal numbers of entries, fixed by the matrix and `nblocks` alone
+        // (not by the thread count), so the result does not depend on the threads
+        let nnz = a.nnz().max(1);
+        self.blocks.clear();
+        let mut r0 = 0usize;
+        for b in 1..=nblocks {
+            let target = nnz * b / nblocks;
+            let r1 = if b == nblocks { n } else { a.row_ptr.partition_point(|&p| p < target).clamp(r0, n) };
+            if r1 > r0 {
+                self.blocks.push((r0, r1));
+            }
+            r0 = r1;
+        }
+        let block_of = |r: usize| self.blocks.partition_point(|&(_, b1)| b1 <= r);
+        // each entry's place: 0 across blocks, 1 lower triangle, 2 the diagonal, 3 upper
+        // triangle (within the row's block); rows need not be sorted (sorted rows give the
+        // sweeps their newest values last, which is faster, not needed)
+        let place = |r: usize, (b0, b1): (usize, usize), c: u32| -> u8 {
+            let c = c as usize;
+            if c < b0 || c >= b1 {
+                0
+            } else if c < r {
+                1
+            } else if c == r {
+                2
+            } else {
+                3
+            }
+        };
+        // per row: forward entries (across + lower) and backward entries (upper)
+        let counts: Vec<(u32, u32, u32)> = (0..n)
+            .into_par_iter()
+            .with_min_len(512)
+            .map(|r| {
+                let blk = self.blocks[block_of(r)];
+                let mut k = [0u32; 4];
+                for &c in &a.col[a.row_ptr[r]..a.row_ptr[r + 1]] {
+                    k[place(r, blk, c) as usize] += 1;
+                }
+                (k[0], k[1], k[3])
+            })
+            .collect();
+        self.f_ptr.clear();
+        self.f_ptr.push(0);
+        self.f_cross.clear();
+        for (r, &(cross, lower, _)) in counts.iter().enumerate() {
+            self.f_cross.push(cross);
+            self.f_ptr.push(self.f_ptr[r] + (cross + lower) as usize);
+        }
+        self.b_ptr.clear();
+        self.b_ptr.push(0);
+        for k in 0..n {
+            self.b_ptr.push(self.b_ptr[k] + counts[n - 1 - k].2 as usize);
+        }
+        let (nf, nb) = (self.f_ptr[n], self.b_ptr[n]);
+        // (resize keeps the allocations; every entry is overwritten below)
+        self.f_val.resize(nf, 0.0);
+        self.f_col.resize(nf, 0);
+        self.b_val.resize(nb, 0.0);
+        self.b_col.resize(nb, 0);
+        self.inv_d.resize(n, 0.0);
+        self.k.resize(n, 0.0);
+        let blocks = &self.blocks;
+        let f_cross = &self.f_cross;
+        let rows = split_rows(&mut self.f_val, &self.f_ptr).into_par_iter().zip(split_rows(&mut self.f_col, &self.f_ptr)).zip(self.inv_d.par_iter_mut().zip(self.k.par_iter_mut()));
+        rows.enumerate().with_min_len(512).for_each(|(r, ((fv, fc), (inv_d, k)))| {
+            let blk = blocks[block_of(r)];
+            let (s, e) = (a.row_ptr[r], a.row_ptr[r + 1]);
+            // the entries across blocks first, then the lower triangle's, each in row order;
+            // the diagonal keeps the row's sum ([`CsrMatrix::values32_into`], the same sums)
+            let (mut mc, mut ml) = (0usize, f_cross[r] as usize);
+            let (mut sum, mut off) = (0.0f64, 0.0f64);
+            for p in s..e {
+                let (v, c) = (a.val[p], a.col[p]);
+                sum += v;
+                let pl = place(r, blk, c);
+                if pl != 2 {
+                    off += (v as f32) as f64;
+                }
+                let m = match pl {
+                    0 => &mut mc,
+                    1 => &mut ml,
+                    _ => continue,
+                };
+                fv[*m] = v as f32;
+                fc[*m] = c;
+                *m += 1;
+            }
+            let d = sum - off;
+            *inv_d = omega / d;
+            *k = (2.0 / omega - 1.0) * d;
+        });
+        split_rows(&mut self.b_val, &self.b_ptr).into_par_iter().zip(split_rows(&mut self.b_col, &self.b_ptr)).enumerate().with_min_len(512).for_each(|(k, (bv, bc))| {
+            // the upper triangle's entries in reverse row order (decreasing columns in a
+            // sorted row: the sweep's newest values last)
+            let r = n - 1 - k;
+            let blk = blocks[block_of(r)];
+            let mut m = 0;
+            for p in (a.row_ptr[r]..a.row_ptr[r + 1]).rev() {
+                if place(r, blk, a.col[p]) == 3 {
+                    bv[m] = a.val[p] as f32;
+                    bc[m] = a.col[p];
+                    m += 1;
+                }
+            }
+        });
+        if let Some(r) = self.inv_d.iter().position(|v| !v.is_finite()) {
+            return Err(FerroxError::Numerical { context: "BiCGStab(l) SSOR preconditioner".into(), detail: format!("row {r} has a zero or non-finite diagonal") });
+        }
+        Ok(())
+    }
+
+    /// Row ranges of `v` per block, for writing the blocks in parallel.
+    fn split<'a>(&self, mut v: &'a mut [f64]) -> Vec<&'a mut [f64]> {
+        let mut out = Vec::with_capacity(self.blocks.len());
+        for &(b0, b1) in &self.blocks {
+            let (p, rest) = std::mem::take(&mut v).split_at_mut(b1 - b0);
+            out.push(p);
+            v = rest;
+        }
+        out
+    }
+
+    /// `t = M2'^-1 v` with `M2' = I + omega D^-1 U` (`U` the upper triangle within each block):
+    /// a backward sweep per block, the blocks in parallel.
+    fn backward(&self, v: &[f64], t: &mut [f64]) {
+        let n = v.len();
+        self.split(t).into_par_iter().zip(self.blocks.par_iter()).for_each(|(tb, &(b0, b1))| {
+            for r in (b0..b1).rev() {
+                let k = n - 1 - r;
+                let (s, e) = (self.b_ptr[k], self.b_ptr[k + 1]);
+                let u = dot32_based(&self.b_val[s..e], &self.b_col[s..e], tb, b0);
+                tb[r - b0] = v[r] - u * self.inv_d[r];
+            }
+        });
+    }
+
+    /// With `t = None`, `M1^-1 v` with `M1 = D / omega + L` (`L` the lower triangle within
+    /// each block); with `t = Some(M2'^-1 v)`, Eisenstat's operator
+    /// `t + M1^-1 (D / omega v - K t + C t)` (`C` the entries across blocks). A forward sweep
+    /// per block, the blocks in parallel.
+    fn forward(&self, v: &[f64], t: Option<&[f64]>, out: &mut [f64]) {
+        self.split(out).into_par_iter().zip(self.blocks.par_iter()).for_each(|(ob, &(b0, b1))| {
+            for r in b0..b1 {
+                let (s, e) = (self.f_ptr[r], self.f_ptr[r + 1]);
+                let m = s + self.f_cross[r] as usize;
+                let g = match t {
+                    Some(t) => v[r] / self.inv_d[r] + dot32_based(&self.f_val[s..m], &self.f_col[s..m], t, 0) - self.k[r] * t[r],
+                    None => v[r],
+                };
+                let l = dot32_based(&self.f_val[m..e], &self.f_col[m..e], ob, b0);
+                ob[r - b0] = (g - l) * self.inv_d[r];
+            }
+            if let Some(t) = t {
+                ob.iter_mut().zip(&t[b0..b1]).for_each(|(o, t)| *o += t);
+            }
+        });
+    }
+}
+
+/// `sum_p val[p] x[col[p] - base]` in eight interleaved partial sums (entries 8q + l into sum
+/// l, combined pairwise), then the last `len % 8` in order. In a sweep the newest values come
+/// last in each row's entries, so the other sums need not wait for them; eight chains instead
+/// of [`row_dot32`]'s four took the sweeps of the 0.5 mm dome's pressure from ~16 to ~12 ms.
+#[inline(always)]
+fn dot32_based(val: &[f32], col: &[u32], x: &[f64], base: usize) -> f64 {
+    let mut s = [0.0f64; 8];
+    let (v8, vt) = val.split_at(val.len() & !7);
+    let (c8, ct) = col.split_at(v8.len());
+    for (v, c) in v8.chunks_exact(8).zip(c8.chunks_exact(8)) {
+        for l in 0..8 {
+            s[l] += v[l] as f64 * x[c[l] as usize - base];
+        }
+    }
+    let mut t = ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]));
+    for (v, c) in vt.iter().zip(ct) {
+        t += *v as f64 * x[*c as usize - base];
+    }
+    t
+}
+
+/// Solves A x = b by BiCGStab(l) preconditioned by block SSOR (relaxation `omega`, `blocks`
+/// row blocks swept in parallel), to `opts.tolerance` on the f64 matrix, from the `x` passed
+/// in. As [`bicgstab_l_refined_in`], the Krylov iterations run on the f32 values `A~` inside
+/// iterative refinement in f64 (the layout in `buf`, its arrays reused). Each inner solve is
+/// of the split-preconditioned system `M1^-1 A~ M2'^-1 y = M1^-1 r`, `d = M2'^-1 y`, with
+/// `M1 = D / omega + L`, `M2' = I + omega D^-1 U` (`L`, `U` the triangles within the blocks;
+/// `M1 M2'` is the SSOR matrix up to a constant) and `A~ = M1 + D / omega M2' - K + C`,
+/// `K = (2 / omega - 1) D`, `C` the entries across blocks, so the operator is
+/// `t + M1^-1 (D / omega v - K t + C t)` with `t = M2'^-1 v` (Eisenstat, SIAM J. Sci. Stat.
+/// Comput. 2, 1981): a backward and a forward sweep, which together read each entry once, as
+/// one product does. `iterations` counts these operator applications, as
+/// [`bicgstab_l_refined`] counts its products.
+///
+/// A Gauss-Seidel sweep carries information across its whole block in one pass, so on the
+/// meshfree Laplacian SSOR needs a fraction of Jacobi's iterations (a quarter on the 0.5 mm
+/// dome's pressure at omega 1.5, one block; docs/benchmarks.md), but a sweep is sequential
+/// within its block. A pass that breaks down or gains too little hands over to
+/// Jacobi-preconditioned BiCGStab(l) in f64 from where it is, so the preconditioner never
+/// decides whether a solve succeeds.
+#[allow(clippy::too_many_arguments)]
+pub fn bicgstab_l_ssor_in(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, omega: f64, blocks: usize, buf: &mut SsorBuffers) -> Result<KrylovReport> {
+    opts.validate()?;
+    if !(omega > 0.0 && omega < 2.0) {
+        return Err(FerroxError::invalid("ssor omega", omega, "0 < omega < 2"));
+    }
+    if blocks < 1 {
+        return Err(FerroxError::invalid("ssor blocks", blocks, ">= 1"));
+    }
+    let n = a.n;
+    let Some(bnorm) = rhs_norm(b, x)? else {
+        return Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] });
+    };
+    let mut r = vec![0.0; n];
+    let (mut its, mut history) = (0usize, Vec::new());
+    let residual = |x: &[f64], r: &mut [f64]| -> Result<f64> {
+        a.matvec(x, r);
+        r.par_iter_mut().zip(b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+        let rel = det_dot(r, r).sqrt() / bnorm;
+        if !rel.is_finite() {
+            return Err(FerroxError::Numerical { context: "BiCGStab(l), SSOR".into(), detail: "non-finite residual".into() });
+        }
+        Ok(rel)
+    };
+    let mut rel = residual(x, &mut r)?;
+    if rel <= opts.tolerance {
+        return Ok(KrylovReport { iterations: 0, relative_residual: rel, history });
+    }
+    let over_budget = |its: usize, rel: f64| FerroxError::NotConverged { solver: format!("BiCGStab({}), SSOR", opts.ell), iterations: its, residual: rel, tolerance: opts.tolerance };
+    // a layout that cannot be made (a zero diagonal), a pass that breaks down or gains too
+    // little: Jacobi in f64 below, from where the passes left x
+    if buf.fill(a, omega, blocks).is_ok() {
+        let sp = &*buf;
+        let tbuf = std::sync::Mutex::new(vec![0.0; n]);
+        let op = |v: &[f64], out: &mut [f64]| {
+            let mut t = tbuf.lock().expect("one product at a time");
+            sp.backward(v, &mut t);
+            sp.forward(v, Some(&t), out);
+        };
+        let ident = |v: &[f64], out: &mut [f64]| out.copy_from_slice(v);
+        let (mut rt, mut y, mut d) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for _ in 0..MAX_REFINEMENTS {
+            if its >= opts.max_iterations {
+                return Err(over_budget(its, rel));
+            }
+            let inner = BicgstabOptions { tolerance: (0.5 * opts.tolerance / rel).max(INNER_TOLERANCE_FLOOR), max_iterations: opts.max_iterations - its, ell: opts.ell };
+            sp.forward(&r, None, &mut rt);
+            y.iter_mut().for_each(|v| *v = 0.0);
+            let stalled = match bicgstab_core(n, &op, &rt, &mut y, &inner, &ident, true) {
+                Ok(rep) => {
+                    its += rep.iterations;
+                    history.extend(rep.history.iter().map(|h| h * rel));
+                    false
+                }
+                Err(FerroxError::NotConverged { iterations, .. }) => {
+                    its += iterations;
+                    true
+                }
+                Err(e) => return Err(e),
+            };
+            if !y.iter().all(|v| v.is_finite()) {
+                break;
+            }
+            sp.backward(&y, &mut d);
+            x.par_iter_mut().zip(d.par_iter()).for_each(|(xi, di)| *xi += di);
+            let before = rel;
+            rel = residual(x, &mut r)?;
+            if rel <= opts.tolerance {
+                return Ok(KrylovReport { iterations: its, relative_residual: rel, history });
+            }
+            if stalled || rel > STALL_FACTOR * before {
+                break;
+            }
+        }
+    }
+    if its >= opts.max_iterations {
+        return Err(over_budget(its, rel));
+    }
+    // Jacobi in f64 from here
+    let dinv = jacobi_inverse(a)?;
+    let pre = jacobi(&dinv);
+    let budget = BicgstabOptions { max_iterations: opts.max_iterations - its, ..*opts };
+    let rep = bicgstab_core(n, &|v: &[f64], out: &mut [f64]| a.matvec(v, out), b, x, &budget, &pre, false).map_err(|e| match e {
+        FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged { solver, iterations: its + iterations, residual, tolerance },
+        e => e,
+    })?;
+    history.extend(rep.history);
+    Ok(KrylovReport { iterations: its + rep.iterations, relative_residual: rep.relative_residual, history })
+}
+
 fn breakdown(its: usize, rel: f64, opts: &BicgstabOptions) -> FerroxError {
     FerroxError::NotConverged { solver: format!("BiCGStab({}) (breakdown)", opts.ell), iterations: its, residual: rel, tolerance: opts.tolerance }
 }
@@ -669,6 +990,134 @@ mod tests {
         bicgstab_l(&a, &b, &mut x, &BicgstabOptions { tolerance: 1e-12, ..Default::default() }).unwrap();
         let rep = bicgstab_l(&a, &b, &mut x, &BicgstabOptions { tolerance: 1e-10, ..Default::default() }).unwrap();
         assert_eq!(rep.iterations, 0);
+    }
+
+    /// The 7-point Laplacian of an m^3 grid with Dirichlet boundaries (diagonal 6), in
+    /// lexicographic order: symmetric positive definite, Jacobi's iterations growing as 1/h.
+    fn laplacian_3d(m: usize) -> CsrMatrix {
+        let n = m * m * m;
+        let mut a = CsrMatrix { n, row_ptr: vec![0], ..Default::default() };
+        let id = |i: usize, j: usize, k: usize| (i * m + j) * m + k;
+        for i in 0..m {
+            for j in 0..m {
+                for k in 0..m {
+                    let mut row = vec![(id(i, j, k), 6.0)];
+                    for (di, dj, dk) in [(1, 0, 0), (0, 1, 0), (0, 0, 1)] {
+                        if i >= di && j >= dj && k >= dk {
+                            row.push((id(i - di, j - dj, k - dk), -1.0));
+                        }
+                        if i + di < m && j + dj < m && k + dk < m {
+                            row.push((id(i + di, j + dj, k + dk), -1.0));
+                        }
+                    }
+                    row.sort_by_key(|e| e.0);
+                    a.col.extend(row.iter().map(|e| e.0 as u32));
+                    a.val.extend(row.iter().map(|e| e.1));
+                    a.row_ptr.push(a.col.len());
+                }
+            }
+        }
+        a
+    }
+
+    fn rel_residual(a: &CsrMatrix, x: &[f64], b: &[f64]) -> f64 {
+        let mut ax = vec![0.0; a.n];
+        a.matvec(x, &mut ax);
+        ax.iter().zip(b).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt() / b.iter().map(|v| v * v).sum::<f64>().sqrt()
+    }
+
+    /// Eisenstat's operator `t + M1^-1 (D / omega v - K t + C t)`, `t = M2'^-1 v`, is
+    /// `M1^-1 A~ M2'^-1 v` (checked row by row against the rounded matrix written out densely:
+    /// `M2 t = D / omega v` and `M1 out = A~ t`), with one block and with three.
+    #[test]
+    fn ssor_sweeps_apply_eisenstats_operator() {
+        let (a, _) = random_system(300, 13);
+        let n = a.n;
+        let v32 = a.values32();
+        let entry = |i: usize, j: usize| -> f64 {
+            if i == j {
+                v32.diag[i]
+            } else {
+                (a.row_ptr[i]..a.row_ptr[i + 1]).find(|&p| a.col[p] as usize == j).map(|p| v32.val[p] as f64).unwrap_or(0.0)
+            }
+        };
+        let v: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+        for nb in [1, 3] {
+            let omega = 1.3;
+            let mut sp = SsorBuffers::default();
+            sp.fill(&a, omega, nb).unwrap();
+            assert_eq!(sp.blocks.len(), nb);
+            let blk = |i: usize| sp.blocks.iter().position(|&(p, q)| i >= p && i < q).unwrap();
+            let mut t = vec![0.0; n];
+            sp.backward(&v, &mut t);
+            for i in 0..n {
+                let d = v32.diag[i] / omega;
+                let s: f64 = d * t[i] + (i + 1..n).filter(|&j| blk(j) == blk(i)).map(|j| entry(i, j) * t[j]).sum::<f64>();
+                assert!((s - d * v[i]).abs() <= 1e-12 * (d * v[i]).abs().max(d), "blocks {nb}, backward row {i}: {s} vs {}", d * v[i]);
+            }
+            let mut out = vec![0.0; n];
+            sp.forward(&v, Some(&t), &mut out);
+            for i in 0..n {
+                let s: f64 = v32.diag[i] / omega * out[i] + (0..i).filter(|&j| blk(j) == blk(i)).map(|j| entry(i, j) * out[j]).sum::<f64>();
+                let at: f64 = (0..n).map(|j| entry(i, j) * t[j]).sum();
+                assert!((s - at).abs() <= 1e-11 * at.abs().max(1.0), "blocks {nb}, forward row {i}: {s} vs {at}");
+            }
+        }
+    }
+
+    /// The SSOR solve meets the tolerance on the f64 matrix (its report the true residual), on
+    /// a non-symmetric system and on the 3-D Laplacian, with 1, 2 and 5 blocks; on the
+    /// Laplacian (24^3) it needs under half Jacobi's operator applications with one block
+    /// (SSOR's condition number grows as 1/h against Jacobi's 1/h^2).
+    #[test]
+    fn ssor_solve_meets_the_tolerance_with_fewer_iterations() {
+        let (a, b) = random_system(3000, 11);
+        let lap = laplacian_3d(24);
+        let bl: Vec<f64> = (0..lap.n).map(|i| (0.1 * i as f64).sin() + 0.3).collect();
+        for (a, b) in [(&a, &b), (&lap, &bl)] {
+            let tol = 1e-10;
+            let opts = BicgstabOptions { tolerance: tol, max_iterations: 5000, ell: 2 };
+            let mut xj = vec![0.0; a.n];
+            let jac = bicgstab_l_mixed(a, b, &mut xj, &opts).unwrap();
+            for nb in [1, 2, 5] {
+                let mut x = vec![0.0; a.n];
+                let rep = bicgstab_l_ssor_in(a, b, &mut x, &opts, 1.5, nb, &mut SsorBuffers::default()).unwrap();
+                let err = rel_residual(a, &x, b);
+                assert!(err <= tol, "blocks {nb}: residual {err}");
+                assert!((rep.relative_residual - err).abs() <= 1e-3 * err, "reported {} vs {err}", rep.relative_residual);
+                println!("n {} blocks {nb}: SSOR {} applications, Jacobi {} products", a.n, rep.iterations, jac.iterations);
+                if a.n == lap.n && nb == 1 {
+                    assert!(2 * rep.iterations < jac.iterations, "SSOR {} vs Jacobi {}", rep.iterations, jac.iterations);
+                }
+            }
+        }
+    }
+
+    /// The blocks depend on the matrix, not on the threads: 1 and 2 threads give the same bits.
+    #[test]
+    fn ssor_solve_does_not_depend_on_the_thread_count() {
+        let a = laplacian_3d(16);
+        let b: Vec<f64> = (0..a.n).map(|i| (0.3 * i as f64).cos()).collect();
+        let solve = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut x = vec![0.0; a.n];
+                bicgstab_l_ssor_in(&a, &b, &mut x, &BicgstabOptions { tolerance: 1e-10, max_iterations: 5000, ell: 2 }, 1.5, 4, &mut SsorBuffers::default()).unwrap();
+                x
+            })
+        };
+        let (x1, x2) = (solve(1), solve(2));
+        assert!(x1.iter().zip(&x2).all(|(p, q)| p.to_bits() == q.to_bits()));
+    }
+
+    #[test]
+    fn ssor_refuses_a_relaxation_outside_0_2() {
+        let a = laplacian_3d(4);
+        let b = vec![1.0; a.n];
+        for omega in [0.0, 2.0, f64::NAN] {
+            let e = bicgstab_l_ssor_in(&a, &b, &mut vec![0.0; a.n], &BicgstabOptions::default(), omega, 1, &mut SsorBuffers::default()).err().unwrap();
+            assert!(e.to_string().contains("omega"), "{e}");
+        }
     }
 
     #[test]

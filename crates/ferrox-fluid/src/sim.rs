@@ -32,7 +32,7 @@
 use crate::stencil::{lattice_number_density, rows_mut, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
 use crate::surface;
 use ferrox_core::amg::{Amg, AmgOptions};
-use ferrox_core::sparse::{bicgstab_l, bicgstab_l_mixed_in, bicgstab_l_with, BicgstabOptions, CsrMatrix, Values32};
+use ferrox_core::sparse::{bicgstab_l, bicgstab_l_mixed_in, bicgstab_l_ssor_in, bicgstab_l_with, BicgstabOptions, CsrMatrix, SsorBuffers, Values32};
 use ferrox_core::vec3::{dot, norm, sub, Vec3};
 use ferrox_core::{FerroxError, Result};
 use rayon::prelude::*;
@@ -74,7 +74,8 @@ pub const WALL: u8 = 1;
 /// every step from that step's matrix, with the default [`AmgOptions`]). The hierarchy's setup
 /// costs about a hundred Jacobi products, so the multigrid pays where Jacobi needs more than
 /// ~150 per step (deep 3-D columns from ~1e5 particles: a dam break); on thin layers (the
-/// ferrofluid dome, ~36 per step) Jacobi is faster (docs/benchmarks.md).
+/// ferrofluid dome, ~36 per step) Jacobi is faster (docs/benchmarks.md). Block SSOR needs a
+/// quarter to a third of Jacobi's iterations there, at about a product each.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PressurePreconditioner {
     /// The diagonal, with the Krylov products on the matrix's values rounded to f32 and
@@ -91,7 +92,21 @@ pub enum PressurePreconditioner {
     /// are matched by particle, rows new since the build take Jacobi. A run resumed from a
     /// checkpoint at a multiple of `k` continues bit for bit.
     AmgReused(u64),
+    /// Block SSOR by Eisenstat's trick ([`ferrox_core::sparse::bicgstab_l_ssor_in`]), relaxation
+    /// [`SSOR_OMEGA`], over this many blocks of consecutive rows (swept in parallel; the blocks
+    /// depend on the matrix alone, not on the thread count), the Krylov operator on the f32
+    /// values and refined in f64 as [`Self::Jacobi`].
+    Ssor(usize),
 }
+
+/// The SSOR preconditioner's relaxation factor (the 0.5 mm dome's pressure: omega 1.0 / 1.4 /
+/// 1.5 / 1.6 took 40 / 22 / 20 / 20 operator applications to 1e-10 where Jacobi took 84;
+/// docs/benchmarks.md).
+pub const SSOR_OMEGA: f64 = 1.5;
+
+/// Row blocks of `"ssor"` (without `:B`): on the 0.5 mm dome two blocks swept side by side
+/// took 28-36 applications where one took 20-24, at about half the time each on two cores.
+pub const SSOR_DEFAULT_BLOCKS: usize = 2;
 
 /// A multigrid hierarchy kept between steps ([`PressurePreconditioner::AmgReused`]).
 struct AmgCache {
@@ -396,6 +411,7 @@ struct PressureBuffers {
     a: CsrMatrix,
     blocks: Vec<RowBlock>,
     v32: Values32,
+    ssor: SsorBuffers,
 }
 
 impl FluidSim {
@@ -1149,6 +1165,7 @@ impl FluidSim {
             let solved = match prm.pressure_preconditioner {
                 PressurePreconditioner::Jacobi => bicgstab_l_mixed_in(&a, &b, &mut psol, &prm.pressure, &mut pbuf.v32),
                 PressurePreconditioner::JacobiF64 => bicgstab_l(&a, &b, &mut psol, &prm.pressure),
+                PressurePreconditioner::Ssor(blocks) => bicgstab_l_ssor_in(&a, &b, &mut psol, &prm.pressure, SSOR_OMEGA, blocks, &mut pbuf.ssor),
                 PressurePreconditioner::AmgReused(every) => {
                     let start = psol.clone();
                     let pid: Vec<u32> = kept.iter().map(|&k| unknowns[k] as u32).collect();

@@ -56,9 +56,11 @@ impl FluidSim {
             "jacobi" => fl::PressurePreconditioner::Jacobi,
             "jacobi-f64" => fl::PressurePreconditioner::JacobiF64,
             "amg" => fl::PressurePreconditioner::Amg,
-            other => match other.strip_prefix("amg:").and_then(|k| k.parse::<u64>().ok()) {
-                Some(k) if k >= 2 => fl::PressurePreconditioner::AmgReused(k),
-                _ => return Err(PyValueError::new_err(format!("invalid pressure_preconditioner = {other:?}: 'jacobi', 'jacobi-f64', 'amg' or 'amg:K' (K >= 2: the hierarchy rebuilt every K steps)"))),
+            "ssor" => fl::PressurePreconditioner::Ssor(fl::SSOR_DEFAULT_BLOCKS),
+            other => match (other.strip_prefix("amg:").and_then(|k| k.parse::<u64>().ok()), other.strip_prefix("ssor:").and_then(|k| k.parse::<usize>().ok())) {
+                (Some(k), _) if k >= 2 => fl::PressurePreconditioner::AmgReused(k),
+                (_, Some(b)) if (1..=1024).contains(&b) => fl::PressurePreconditioner::Ssor(b),
+                _ => return Err(PyValueError::new_err(format!("invalid pressure_preconditioner = {other:?}: 'jacobi', 'jacobi-f64', 'amg', 'amg:K' (K >= 2: the hierarchy rebuilt every K steps), 'ssor' or 'ssor:B' (1 <= B <= 1024 row blocks)"))),
             },
         };
         let x = rows3("positions", &positions)?;
