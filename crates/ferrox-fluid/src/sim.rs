@@ -76,13 +76,12 @@ pub const WALL: u8 = 1;
 /// ~150 per step (deep 3-D columns from ~1e5 particles: a dam break); on thin layers (the
 /// ferrofluid dome, ~36 per step) Jacobi is faster (docs/benchmarks.md). Block SSOR needs a
 /// quarter to a third of Jacobi's iterations there, at about a product each.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PressurePreconditioner {
     /// The diagonal, with the Krylov products on the matrix's values rounded to f32 and
     /// iterative refinement in f64 to the same tolerance on the f64 matrix
     /// ([`ferrox_core::sparse::bicgstab_l_refined`]): each product streams 8 bytes per entry
     /// instead of 12.
-    #[default]
     Jacobi,
     /// The diagonal, every product on the f64 values.
     JacobiF64,
@@ -97,6 +96,14 @@ pub enum PressurePreconditioner {
     /// depend on the matrix alone, not on the thread count), the Krylov operator on the f32
     /// values and refined in f64 as [`Self::Jacobi`].
     Ssor(usize),
+}
+
+impl Default for PressurePreconditioner {
+    /// Block SSOR over [`SSOR_DEFAULT_BLOCKS`] blocks: on the 0.5 mm dome and the dam break
+    /// 1.5-2.8x faster than Jacobi to the same tolerance (docs/benchmarks.md).
+    fn default() -> Self {
+        PressurePreconditioner::Ssor(SSOR_DEFAULT_BLOCKS)
+    }
 }
 
 /// The SSOR preconditioner's relaxation factor (the 0.5 mm dome's pressure: omega 1.0 / 1.4 /
