@@ -400,6 +400,12 @@ impl Stencils {
             cache.search(x, needs, radius);
         }
         let r2 = radius * radius;
+        // coordinates and distances scaled by 1 / R with a multiplication instead of four
+        // divisions per neighbour (~100 million a step at the 0.5 mm dome; the gain was inside
+        // the machine's noise, stencils 0.42-0.70 s before and 0.43-0.63 s after in two
+        // interleaved pairs); the linear fits below scale the same way, so the kept linear
+        // normal matrix is theirs bit for bit
+        let inv_r = 1.0 / radius;
         let (cptr, cand) = (&cache.ptr, &cache.cand);
         let cands = |i: usize| cand[cptr[i]..cptr[i + 1]].iter().map(|&j| j as usize);
         let close = |i: usize, j: usize| {
@@ -456,7 +462,7 @@ impl Stencils {
                 let q2 = dot(d, d);
                 if q2 < r2 {
                     nr[m] = j as u32;
-                    wr[m] = weight(q2.sqrt() / radius);
+                    wr[m] = weight(q2.sqrt() * inv_r);
                     m += 1;
                 }
             }
@@ -504,7 +510,7 @@ impl Stencils {
                 rel.clear();
                 rel.extend(nbr[rng.clone()].iter().map(|&j| {
                     let d = sub(x[j as usize], x[i]);
-                    [d[0] / radius, d[1] / radius, d[2] / radius]
+                    [d[0] * inv_r, d[1] * inv_r, d[2] * inv_r]
                 }));
                 *o = fit_one(rel, &w[rng.clone()], g, l, lin);
                 if *o == 2 {
@@ -607,6 +613,7 @@ impl Stencils {
             return self.linear_gradient(x, i, f);
         }
         let rad = self.radius;
+        let inv_rad = 1.0 / rad;
         let mut a = [[0.0f64; 3]; 3];
         let mut b = [0.0f64; 3];
         let mut count = 0;
@@ -617,7 +624,7 @@ impl Stencils {
             }
             count += 1;
             let d = sub(x[j], x[i]);
-            let r = [d[0] / rad, d[1] / rad, d[2] / rad];
+            let r = [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad];
             let dv = f[j] - f[i];
             for p in 0..3 {
                 b[p] += self.w[k] * r[p] * dv;
@@ -643,10 +650,11 @@ impl Stencils {
             return (self.range(i).len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a);
         }
         let rad = self.radius;
+        let inv_rad = 1.0 / rad;
         let mut a = [[0.0f64; 3]; 3];
         for k in self.range(i) {
             let d = sub(x[self.nbr[k] as usize], x[i]);
-            let r = [d[0] / rad, d[1] / rad, d[2] / rad];
+            let r = [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad];
             for p in 0..3 {
                 for q in 0..3 {
                     a[p][q] += self.w[k] * r[p] * r[q];
@@ -659,11 +667,12 @@ impl Stencils {
     /// Solves the linear fit with the factor `l` for the differences `df(j)` [1/m].
     fn linear_solve(&self, l: &[[f64; 3]; 3], x: &[Vec3], i: usize, df: impl Fn(usize) -> f64) -> Vec3 {
         let rad = self.radius;
+        let inv_rad = 1.0 / rad;
         let mut b = [0.0f64; 3];
         for k in self.range(i) {
             let j = self.nbr[k] as usize;
             let d = sub(x[j], x[i]);
-            let r = [d[0] / rad, d[1] / rad, d[2] / rad];
+            let r = [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad];
             let dv = df(j);
             for p in 0..3 {
                 b[p] += self.w[k] * r[p] * dv;
@@ -678,6 +687,7 @@ impl Stencils {
     pub fn linear_gradient_coefficients(&self, x: &[Vec3], i: usize) -> Option<Vec<Vec3>> {
         let l = self.linear_fit_factor(x, i)?;
         let rad = self.radius;
+        let inv_rad = 1.0 / rad;
         let mut ys = [[0.0f64; 3]; 3];
         for c in 0..3 {
             ys[c][c] = 1.0;
@@ -687,7 +697,7 @@ impl Stencils {
             self.range(i)
                 .map(|k| {
                     let d = sub(x[self.nbr[k] as usize], x[i]);
-                    let r = [d[0] / rad, d[1] / rad, d[2] / rad];
+                    let r = [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad];
                     let w = self.w[k] / rad;
                     [
                         w * (r[0] * ys[0][0] + r[1] * ys[0][1] + r[2] * ys[0][2]),
