@@ -297,8 +297,9 @@ class FluidSimulation:
     None); ``spacing``: the initial particle spacing h [m]; ``radius_factor``: influence
     radius R / h; ``dt``: a fixed step [s] or ``"adaptive"`` (CFL ``cfl``, viscous and
     capillary limits, at most ``dt_max``); ``pressure_tolerance``: BiCGStab(2) relative
-    residual; ``pressure_preconditioner``: ``"jacobi"`` (the diagonal; the Krylov products on the matrix's values rounded to f32, refined in f64 until the residual on
-    the f64 matrix meets the tolerance: 8 bytes per entry streamed instead of 12),
+    residual; ``pressure_preconditioner``: ``"jacobi"`` (the diagonal; the Krylov products on
+    the matrix's values rounded to f32, refined in f64 until the residual on the f64 matrix
+    meets the tolerance: 8 bytes per entry streamed instead of 12),
     ``"jacobi-f64"`` (the diagonal, every product in f64), or
     ``"amg"`` (one smoothed-aggregation multigrid cycle per application, the hierarchy rebuilt
     each step; BiCGStab(2) products flat in the resolution, faster where Jacobi needs more than
@@ -308,12 +309,13 @@ class FluidSimulation:
     fixed preconditioner in between, rows matched by particle, new rows on the diagonal; a
     failed solve rebuilds it; measured 2.1x less pressure time than ``"amg"`` at K = 10 on a
     1e5-particle dam break; a run resumed from a checkpoint at a multiple of K continues bit
-    for bit), or ``"ssor"`` / ``"ssor:B"`` (the default: block SSOR, relaxation 1.5, over B blocks of
-    consecutive rows swept side by side, 2 by default; Eisenstat's form, so an application
-    costs about one product; the Krylov operator on f32 values refined in f64 as with
-    ``"jacobi"``; on the 0.5 mm dome a quarter to a third of Jacobi's applications and
-    1.5-1.8x faster, on the dam break 2.8x; a pass that stalls is finished by Jacobi in f64; the blocks depend on B alone, not on the threads): the same pressure to
-    the tolerance (docs/benchmarks.md); ``density_correction``: relaxation beta of the one-sided
+    for bit), or ``"ssor"`` / ``"ssor:B"`` (the default: block SSOR, relaxation 1.5, over
+    1 <= B <= 1024 blocks of consecutive rows swept side by side, 2 by default; Eisenstat's
+    form, so an application costs about one product; the Krylov operator on f32 values
+    refined in f64 as with ``"jacobi"``, a pass that stalls finished by Jacobi in f64; the
+    blocks depend on B alone, not on the threads; the pressure solve of the 0.5 mm dome in
+    about a third of Jacobi's applications and 1.6-1.9x faster, of the a / h = 20 dam break
+    2.8x): the same pressure to the tolerance (docs/benchmarks.md); ``density_correction``: relaxation beta of the one-sided
     number-density term in the pressure source (0 turns it off); ``collision_distance`` (in spacings, 0 turns it off)
     and ``collision_restitution``: the collision stabilizer, an inelastic collision between
     two fluid particles that still approach each other closer than that distance (see

@@ -100,10 +100,10 @@ class FluidRunSpec(_Strict):
     output_every: float = Field(gt=0, description="output interval [s]")
     checkpoint_every: int = Field(200, ge=1, description="steps between checkpoints")
     pressure_tolerance: float = Field(1e-8, gt=0, lt=1)
-    pressure_preconditioner: str = Field("ssor", pattern=r"^(jacobi|jacobi-f64|amg|amg:([2-9]|[1-9][0-9]+)|ssor|ssor:[1-9][0-9]{0,3})$",
+    pressure_preconditioner: str = Field("ssor", pattern=r"^(jacobi|jacobi-f64|amg|amg:([2-9]|[1-9][0-9]+)|ssor|ssor:([1-9]|[1-9][0-9]|[1-9][0-9][0-9]|10[01][0-9]|102[0-4]))$",
                                          description="'jacobi' (f32-valued products refined in f64), 'jacobi-f64', 'amg', "
                                                      "'amg:K' (the hierarchy rebuilt every K >= 2 steps), 'ssor' or "
-                                                     "'ssor:B' (block SSOR over B row blocks, 2 by default)")
+                                                     "'ssor:B' (block SSOR over 1 <= B <= 1024 row blocks, 2 by default)")
 
 
 class FluidCase(_Strict):

@@ -106,13 +106,15 @@ impl Default for PressurePreconditioner {
     }
 }
 
-/// The SSOR preconditioner's relaxation factor (the 0.5 mm dome's pressure: omega 1.0 / 1.4 /
-/// 1.5 / 1.6 took 40 / 22 / 20 / 20 operator applications to 1e-10 where Jacobi took 84;
-/// docs/benchmarks.md).
+/// The SSOR preconditioner's relaxation factor. On the 0.5 mm dome's pressure (its first three
+/// steps, to 1e-10): with two blocks omega 1.3 / 1.4 / 1.5 / 1.6 / 1.7 / 1.8 took 52 / 48 / 44
+/// / 44 / 44 / 48 applications at the first step and 36 / 32 / 32 / 28 / 32 / 28 at the third;
+/// one block at omega 1.5 took 32 and 20, where Jacobi took 108 and 84 products.
 pub const SSOR_OMEGA: f64 = 1.5;
 
 /// Row blocks of `"ssor"` (without `:B`): on the 0.5 mm dome two blocks swept side by side
-/// took 28-36 applications where one took 20-24, at about half the time each on two cores.
+/// take about 1.4x the applications of one block, at about half the time each on two cores
+/// (the dome's step: pressure solve 0.37-0.62 s with two, 0.37-0.77 s with one).
 pub const SSOR_DEFAULT_BLOCKS: usize = 2;
 
 /// A multigrid hierarchy kept between steps ([`PressurePreconditioner::AmgReused`]).
