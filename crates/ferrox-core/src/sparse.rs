@@ -296,75 +296,116 @@ pub fn bicgstab_l_refined(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &Bicgst
 /// [`bicgstab_l_refined`] with the f32 values in `v32` (its arrays reused, its contents
 /// replaced by `a`'s).
 pub fn bicgstab_l_refined_in(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync), v32: &mut Values32) -> Result<KrylovReport> {
-    opts.validate()?;
-    let n = a.n;
-    let Some(bnorm) = rhs_norm(b, x)? else {
-        return Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] });
+    let solver = "refined";
+    let mut st = match Refinement::start(a, b, x, opts, solver)? {
+        Ok(done) => return Ok(done),
+        Err(st) => st,
     };
-    let mut r = vec![0.0; n];
-    let (mut its, mut history) = (0usize, Vec::new());
-    let residual = |x: &[f64], r: &mut [f64]| -> Result<f64> {
-        a.matvec(x, r);
-        r.par_iter_mut().zip(b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
-        let rel = det_dot(r, r).sqrt() / bnorm;
-        if !rel.is_finite() {
-            return Err(FerroxError::Numerical { context: "BiCGStab(l), refined".into(), detail: "non-finite residual".into() });
-        }
-        Ok(rel)
-    };
-    let over_budget = |its: usize, rel: f64| FerroxError::NotConverged { solver: format!("BiCGStab({}), refined", opts.ell), iterations: its, residual: rel, tolerance: opts.tolerance };
-    let mut rel = residual(x, &mut r)?;
-    if rel <= opts.tolerance {
-        return Ok(KrylovReport { iterations: 0, relative_residual: rel, history });
-    }
     a.values32_into(v32);
     let v32 = &*v32;
     let a32 = |v: &[f64], out: &mut [f64]| a.matvec32(v32, v, out);
-    let mut d = vec![0.0; n];
-    for _ in 0..MAX_REFINEMENTS {
-        if its >= opts.max_iterations {
-            return Err(over_budget(its, rel));
-        }
-        let inner = BicgstabOptions { tolerance: (0.5 * opts.tolerance / rel).max(INNER_TOLERANCE_FLOOR), max_iterations: opts.max_iterations - its, ell: opts.ell };
-        d.iter_mut().for_each(|v| *v = 0.0);
-        // a pass that does not converge (or breaks down) on the f32 values leaves its last
-        // iterate in d (zero after a breakdown) and hands over to f64 below
-        let stalled = match bicgstab_core(n, &a32, &r, &mut d, &inner, precond, true) {
-            Ok(rep) => {
-                its += rep.iterations;
-                history.extend(rep.history.iter().map(|h| h * rel));
-                false
-            }
-            Err(FerroxError::NotConverged { iterations, .. }) => {
-                its += iterations;
-                true
-            }
-            Err(e) => return Err(e),
+    // a pass that does not converge (or breaks down) on the f32 values leaves its last
+    // iterate in d (zero after a breakdown) and hands over to f64 (the f32 values limit
+    // what a pass can gain: a matrix conditioned beyond ~1e6 relative to the tolerance asked)
+    let mut pass = |r: &[f64], inner: &BicgstabOptions, d: &mut [f64]| bicgstab_core(a.n, &a32, r, d, inner, precond, true);
+    if let Some(done) = st.passes(a, b, x, opts, solver, &mut pass)? {
+        return Ok(done);
+    }
+    // in f64 from here, as [`bicgstab_l_with`] would go on
+    st.finish(a, b, x, opts, solver, precond)
+}
+
+/// A refined solve ([`bicgstab_l_refined_in`], [`bicgstab_l_ssor_in`]) between its passes: the
+/// f64 residual `r` of the current x, its relative size, the products spent and the history.
+struct Refinement {
+    bnorm: f64,
+    r: Vec<f64>,
+    rel: f64,
+    its: usize,
+    history: Vec<f64>,
+}
+
+impl Refinement {
+    /// The f64 residual of the start; `Ok(report)` when x already meets the tolerance (or
+    /// b = 0), else the state to refine from.
+    fn start(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, solver: &str) -> Result<std::result::Result<KrylovReport, Refinement>> {
+        opts.validate()?;
+        let Some(bnorm) = rhs_norm(b, x)? else {
+            return Ok(Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] }));
         };
-        x.par_iter_mut().zip(d.par_iter()).for_each(|(xi, di)| *xi += di);
-        let before = rel;
-        rel = residual(x, &mut r)?;
+        let mut r = vec![0.0; a.n];
+        let rel = f64_residual(a, b, x, &mut r, bnorm, solver)?;
         if rel <= opts.tolerance {
-            return Ok(KrylovReport { iterations: its, relative_residual: rel, history });
+            return Ok(Ok(KrylovReport { iterations: 0, relative_residual: rel, history: vec![] }));
         }
-        if stalled || rel > STALL_FACTOR * before {
-            // the f32 values limit what a pass can gain (a matrix conditioned beyond ~1e6
-            // relative to the tolerance asked): the rest in f64, from here
-            break;
+        Ok(Err(Refinement { bnorm, r, rel, its: 0, history: Vec::new() }))
+    }
+
+    fn over_budget(&self, opts: &BicgstabOptions, solver: &str) -> FerroxError {
+        FerroxError::NotConverged { solver: format!("BiCGStab({}), {solver}", opts.ell), iterations: self.its, residual: self.rel, tolerance: opts.tolerance }
+    }
+
+    /// Up to [`MAX_REFINEMENTS`] passes: `pass(r, inner, d)` solves for the correction d
+    /// (zero on entry) of the residual r to the inner tolerance (what is left of the tolerance,
+    /// half of it, not tighter than [`INNER_TOLERANCE_FLOOR`]), reporting its products and
+    /// history relative to r (a `NotConverged` error: it stalled, d its last iterate); x += d
+    /// and the f64 residual follow. The report once the tolerance is met; None when a pass
+    /// stalls, gains less than [`STALL_FACTOR`] or gives a non-finite d (not applied), or the
+    /// passes run out: the caller finishes in f64 ([`Self::finish`]).
+    fn passes(&mut self, a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, solver: &str, pass: &mut dyn FnMut(&[f64], &BicgstabOptions, &mut [f64]) -> Result<KrylovReport>) -> Result<Option<KrylovReport>> {
+        let mut d = vec![0.0; a.n];
+        for _ in 0..MAX_REFINEMENTS {
+            if self.its >= opts.max_iterations {
+                return Err(self.over_budget(opts, solver));
+            }
+            let inner = BicgstabOptions { tolerance: (0.5 * opts.tolerance / self.rel).max(INNER_TOLERANCE_FLOOR), max_iterations: opts.max_iterations - self.its, ell: opts.ell };
+            d.iter_mut().for_each(|v| *v = 0.0);
+            let stalled = match pass(&self.r, &inner, &mut d) {
+                Ok(rep) => {
+                    self.its += rep.iterations;
+                    let rel = self.rel;
+                    self.history.extend(rep.history.iter().map(|h| h * rel));
+                    false
+                }
+                Err(FerroxError::NotConverged { iterations, .. }) => {
+                    self.its += iterations;
+                    true
+                }
+                Err(e) => return Err(e),
+            };
+            if !d.iter().all(|v| v.is_finite()) {
+                return Ok(None);
+            }
+            x.par_iter_mut().zip(d.par_iter()).for_each(|(xi, di)| *xi += di);
+            let before = self.rel;
+            self.rel = f64_residual(a, b, x, &mut self.r, self.bnorm, solver)?;
+            if self.rel <= opts.tolerance {
+                return Ok(Some(KrylovReport { iterations: self.its, relative_residual: self.rel, history: std::mem::take(&mut self.history) }));
+            }
+            if stalled || self.rel > STALL_FACTOR * before {
+                return Ok(None);
+            }
         }
+        Ok(None)
     }
-    if its >= opts.max_iterations {
-        return Err(over_budget(its, rel));
+
+    /// BiCGStab(l) on the f64 matrix, preconditioned by `precond`, from x as the passes left
+    /// it, with the budget the passes left; the report counts their products too (it stops on
+    /// its recursive residual and reports the true one, as [`bicgstab_l_with`] does).
+    fn finish(self, a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, solver: &str, precond: &(dyn Fn(&[f64], &mut [f64]) + Sync)) -> Result<KrylovReport> {
+        if self.its >= opts.max_iterations {
+            return Err(self.over_budget(opts, solver));
+        }
+        let its = self.its;
+        let budget = BicgstabOptions { max_iterations: opts.max_iterations - its, ..*opts };
+        let rep = bicgstab_core(a.n, &|v: &[f64], out: &mut [f64]| a.matvec(v, out), b, x, &budget, precond, false).map_err(|e| match e {
+            FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged { solver, iterations: its + iterations, residual, tolerance },
+            e => e,
+        })?;
+        let mut history = self.history;
+        history.extend(rep.history);
+        Ok(KrylovReport { iterations: its + rep.iterations, relative_residual: rep.relative_residual, history })
     }
-    // in f64 from here, as [`bicgstab_l_with`] would go on (it stops on its recursive
-    // residual and reports the true one)
-    let budget = BicgstabOptions { max_iterations: opts.max_iterations - its, ..*opts };
-    let rep = bicgstab_core(n, &|v: &[f64], out: &mut [f64]| a.matvec(v, out), b, x, &budget, precond, false).map_err(|e| match e {
-        FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged { solver, iterations: its + iterations, residual, tolerance },
-        e => e,
-    })?;
-    history.extend(rep.history);
-    Ok(KrylovReport { iterations: its + rep.iterations, relative_residual: rep.relative_residual, history })
 }
 
 /// A pass of [`bicgstab_l_refined`] that leaves more than this fraction of its starting
@@ -384,6 +425,18 @@ fn rhs_norm(b: &[f64], x: &mut [f64]) -> Result<Option<f64>> {
         return Ok(None);
     }
     Ok(Some(bnorm))
+}
+
+/// `r = b - A x` in f64; returns `||r|| / bnorm`, an error (naming the refined `solver`) when
+/// it is not finite. The refined solves' residual between passes.
+fn f64_residual(a: &CsrMatrix, b: &[f64], x: &[f64], r: &mut [f64], bnorm: f64, solver: &str) -> Result<f64> {
+    a.matvec(x, r);
+    r.par_iter_mut().zip(b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+    let rel = det_dot(r, r).sqrt() / bnorm;
+    if !rel.is_finite() {
+        return Err(FerroxError::Numerical { context: format!("BiCGStab(l), {solver}"), detail: "non-finite residual".into() });
+    }
+    Ok(rel)
 }
 
 /// BiCGStab(l) on the operator `matvec` of dimension `n`, right-preconditioned by `precond`.
@@ -742,33 +795,18 @@ fn dot32_based(val: &[f32], col: &[u32], x: &[f64], base: usize) -> f64 {
 /// decides whether a solve succeeds.
 #[allow(clippy::too_many_arguments)]
 pub fn bicgstab_l_ssor_in(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &BicgstabOptions, omega: f64, blocks: usize, buf: &mut SsorBuffers) -> Result<KrylovReport> {
-    opts.validate()?;
     if !(omega > 0.0 && omega < 2.0) {
         return Err(FerroxError::invalid("ssor omega", omega, "0 < omega < 2"));
     }
     if blocks < 1 {
         return Err(FerroxError::invalid("ssor blocks", blocks, ">= 1"));
     }
+    let solver = "SSOR";
+    let mut st = match Refinement::start(a, b, x, opts, solver)? {
+        Ok(done) => return Ok(done),
+        Err(st) => st,
+    };
     let n = a.n;
-    let Some(bnorm) = rhs_norm(b, x)? else {
-        return Ok(KrylovReport { iterations: 0, relative_residual: 0.0, history: vec![] });
-    };
-    let mut r = vec![0.0; n];
-    let (mut its, mut history) = (0usize, Vec::new());
-    let residual = |x: &[f64], r: &mut [f64]| -> Result<f64> {
-        a.matvec(x, r);
-        r.par_iter_mut().zip(b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
-        let rel = det_dot(r, r).sqrt() / bnorm;
-        if !rel.is_finite() {
-            return Err(FerroxError::Numerical { context: "BiCGStab(l), SSOR".into(), detail: "non-finite residual".into() });
-        }
-        Ok(rel)
-    };
-    let mut rel = residual(x, &mut r)?;
-    if rel <= opts.tolerance {
-        return Ok(KrylovReport { iterations: 0, relative_residual: rel, history });
-    }
-    let over_budget = |its: usize, rel: f64| FerroxError::NotConverged { solver: format!("BiCGStab({}), SSOR", opts.ell), iterations: its, residual: rel, tolerance: opts.tolerance };
     // a layout that cannot be made (a zero diagonal), a pass that breaks down or gains too
     // little: Jacobi in f64 below, from where the passes left x
     if buf.fill(a, omega, blocks).is_ok() {
@@ -780,54 +818,28 @@ pub fn bicgstab_l_ssor_in(a: &CsrMatrix, b: &[f64], x: &mut [f64], opts: &Bicgst
             sp.forward(v, Some(&t), out);
         };
         let ident = |v: &[f64], out: &mut [f64]| out.copy_from_slice(v);
-        let (mut rt, mut y, mut d) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-        for _ in 0..MAX_REFINEMENTS {
-            if its >= opts.max_iterations {
-                return Err(over_budget(its, rel));
-            }
-            let inner = BicgstabOptions { tolerance: (0.5 * opts.tolerance / rel).max(INNER_TOLERANCE_FLOOR), max_iterations: opts.max_iterations - its, ell: opts.ell };
-            sp.forward(&r, None, &mut rt);
+        let (mut rt, mut y) = (vec![0.0; n], vec![0.0; n]);
+        // rt = M1^-1 r, the split system solved for y, d = M2'^-1 y (also from a pass that did
+        // not converge: its last iterate; a non-finite one is not applied)
+        let mut pass = |r: &[f64], inner: &BicgstabOptions, d: &mut [f64]| {
+            sp.forward(r, None, &mut rt);
             y.iter_mut().for_each(|v| *v = 0.0);
-            let stalled = match bicgstab_core(n, &op, &rt, &mut y, &inner, &ident, true) {
-                Ok(rep) => {
-                    its += rep.iterations;
-                    history.extend(rep.history.iter().map(|h| h * rel));
-                    false
-                }
-                Err(FerroxError::NotConverged { iterations, .. }) => {
-                    its += iterations;
-                    true
-                }
-                Err(e) => return Err(e),
-            };
-            if !y.iter().all(|v| v.is_finite()) {
-                break;
+            let rep = bicgstab_core(n, &op, &rt, &mut y, inner, &ident, true);
+            if y.iter().all(|v| v.is_finite()) {
+                sp.backward(&y, d);
+            } else {
+                d.iter_mut().for_each(|v| *v = f64::NAN);
             }
-            sp.backward(&y, &mut d);
-            x.par_iter_mut().zip(d.par_iter()).for_each(|(xi, di)| *xi += di);
-            let before = rel;
-            rel = residual(x, &mut r)?;
-            if rel <= opts.tolerance {
-                return Ok(KrylovReport { iterations: its, relative_residual: rel, history });
-            }
-            if stalled || rel > STALL_FACTOR * before {
-                break;
-            }
+            rep
+        };
+        if let Some(done) = st.passes(a, b, x, opts, solver, &mut pass)? {
+            return Ok(done);
         }
-    }
-    if its >= opts.max_iterations {
-        return Err(over_budget(its, rel));
     }
     // Jacobi in f64 from here
     let dinv = jacobi_inverse(a)?;
     let pre = jacobi(&dinv);
-    let budget = BicgstabOptions { max_iterations: opts.max_iterations - its, ..*opts };
-    let rep = bicgstab_core(n, &|v: &[f64], out: &mut [f64]| a.matvec(v, out), b, x, &budget, &pre, false).map_err(|e| match e {
-        FerroxError::NotConverged { solver, iterations, residual, tolerance } => FerroxError::NotConverged { solver, iterations: its + iterations, residual, tolerance },
-        e => e,
-    })?;
-    history.extend(rep.history);
-    Ok(KrylovReport { iterations: its + rep.iterations, relative_residual: rep.relative_residual, history })
+    st.finish(a, b, x, opts, solver, &pre)
 }
 
 fn breakdown(its: usize, rel: f64, opts: &BicgstabOptions) -> FerroxError {
