@@ -13,7 +13,7 @@ PySPH's compile step (first run of a configuration, cached in its HOME) is done 
 run and not timed.
 
     python benchmarks/dam_break_pysph.py [--sizes 10,20] [--width 0.4] [--repeats 3] [--threads 1,2] [--out NAME]
-                                         [--preconditioner jacobi|amg|amg:K]
+                                         [--preconditioner ssor|ssor:B|jacobi|amg|amg:K]
 
 Writes benchmarks/results/NAME.{json,md} (default dam_break_pysph). docs/benchmarks.md used
 `--sizes 10 --repeats 3` and `--sizes 20 --repeats 1 --threads 2 --out dam_break_pysph_20`
@@ -104,7 +104,7 @@ def errors(T, Z, t_end):
     return MARTIN_MOYCE_T[sel].tolist(), (ours / MARTIN_MOYCE_Z[sel] - 1).tolist()
 
 
-def run_ferrox(n, width, t_end, threads, tmp, preconditioner="jacobi"):
+def run_ferrox(n, width, t_end, threads, tmp, preconditioner="ssor"):
     out = os.path.join(tmp, f"ferrox_{n}_{threads}_{preconditioner.replace(':', '')}.npz")
     env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
     t = time.perf_counter()
@@ -143,7 +143,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--out", default="dam_break_pysph", help="results name (benchmarks/results/NAME.json/.md)")
-    ap.add_argument("--preconditioner", default="jacobi", help="ferrox's pressure preconditioner: jacobi, amg or amg:K")
+    ap.add_argument("--preconditioner", default="ssor", help="ferrox's pressure preconditioner: ssor (the default), ssor:B, jacobi, amg or amg:K")
     a = ap.parse_args()
     py = pysph_python()
     PYSPH_HOME.mkdir(parents=True, exist_ok=True)

@@ -2,10 +2,10 @@
 at several sizes: a dam-break column (a wide, 2a tall) in a tank, the flow's first steps.
 Each size runs in its own process (peak memory from getrusage); medians over the steps.
 
-    python benchmarks/fluid_step.py [--sizes 1e4,1e5,3.6e5] [--steps 5] [--preconditioners jacobi,amg]
+    python benchmarks/fluid_step.py [--sizes 1e4,1e5,3.6e5] [--steps 5] [--preconditioners jacobi,amg,ssor]
 
-Each size runs once per pressure preconditioner (Jacobi, smoothed-aggregation multigrid), the
-two one after the other, so the rows of a size compare on the same machine state.
+Each size runs once per pressure preconditioner (Jacobi, smoothed-aggregation multigrid, block SSOR),
+one after the other, so the rows of a size compare on the same machine state.
 
 Writes benchmarks/results/fluid_step.json and .md.
 """
@@ -56,7 +56,7 @@ def main():
     ap.add_argument("--sizes", default="1e4,1e5,3.6e5")
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--one", type=float, default=None)
-    ap.add_argument("--preconditioners", default="jacobi,amg")
+    ap.add_argument("--preconditioners", default="jacobi,amg,ssor")
     ap.add_argument("--preconditioner", default="jacobi", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one is not None:
