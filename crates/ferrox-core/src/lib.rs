@@ -9,6 +9,8 @@ pub mod krylov;
 pub mod lsq;
 pub mod quat;
 pub mod sparse;
+#[cfg(test)]
+mod test_matrices;
 pub mod vec3;
 
 pub use error::{FerroxError, Result};

@@ -849,6 +849,7 @@ fn breakdown(its: usize, rel: f64, opts: &BicgstabOptions) -> FerroxError {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_matrices::{laplacian, residual};
 
     fn random_system(n: usize, seed: u64) -> (CsrMatrix, Vec<f64>) {
         // a non-symmetric sparse matrix with a 3-D Laplacian-like pattern plus skew terms
@@ -1004,40 +1005,6 @@ mod tests {
         assert_eq!(rep.iterations, 0);
     }
 
-    /// The 7-point Laplacian of an m^3 grid with Dirichlet boundaries (diagonal 6), in
-    /// lexicographic order: symmetric positive definite, Jacobi's iterations growing as 1/h.
-    fn laplacian_3d(m: usize) -> CsrMatrix {
-        let n = m * m * m;
-        let mut a = CsrMatrix { n, row_ptr: vec![0], ..Default::default() };
-        let id = |i: usize, j: usize, k: usize| (i * m + j) * m + k;
-        for i in 0..m {
-            for j in 0..m {
-                for k in 0..m {
-                    let mut row = vec![(id(i, j, k), 6.0)];
-                    for (di, dj, dk) in [(1, 0, 0), (0, 1, 0), (0, 0, 1)] {
-                        if i >= di && j >= dj && k >= dk {
-                            row.push((id(i - di, j - dj, k - dk), -1.0));
-                        }
-                        if i + di < m && j + dj < m && k + dk < m {
-                            row.push((id(i + di, j + dj, k + dk), -1.0));
-                        }
-                    }
-                    row.sort_by_key(|e| e.0);
-                    a.col.extend(row.iter().map(|e| e.0 as u32));
-                    a.val.extend(row.iter().map(|e| e.1));
-                    a.row_ptr.push(a.col.len());
-                }
-            }
-        }
-        a
-    }
-
-    fn rel_residual(a: &CsrMatrix, x: &[f64], b: &[f64]) -> f64 {
-        let mut ax = vec![0.0; a.n];
-        a.matvec(x, &mut ax);
-        ax.iter().zip(b).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt() / b.iter().map(|v| v * v).sum::<f64>().sqrt()
-    }
-
     /// Eisenstat's operator `t + M1^-1 (D / omega v - K t + C t)`, `t = M2'^-1 v`, is
     /// `M1^-1 A~ M2'^-1 v` (checked row by row against the rounded matrix written out densely:
     /// `M2 t = D / omega v` and `M1 out = A~ t`), with one block and with three.
@@ -1084,7 +1051,7 @@ mod tests {
     #[test]
     fn ssor_solve_meets_the_tolerance_with_fewer_iterations() {
         let (a, b) = random_system(3000, 11);
-        let lap = laplacian_3d(24);
+        let lap = laplacian(24, 0.0);
         let bl: Vec<f64> = (0..lap.n).map(|i| (0.1 * i as f64).sin() + 0.3).collect();
         for (a, b) in [(&a, &b), (&lap, &bl)] {
             let tol = 1e-10;
@@ -1094,7 +1061,7 @@ mod tests {
             for nb in [1, 2, 5] {
                 let mut x = vec![0.0; a.n];
                 let rep = bicgstab_l_ssor_in(a, b, &mut x, &opts, 1.5, nb, &mut SsorBuffers::default()).unwrap();
-                let err = rel_residual(a, &x, b);
+                let err = residual(a, &x, b);
                 assert!(err <= tol, "blocks {nb}: residual {err}");
                 assert!((rep.relative_residual - err).abs() <= 1e-3 * err, "reported {} vs {err}", rep.relative_residual);
                 println!("n {} blocks {nb}: SSOR {} applications, Jacobi {} products", a.n, rep.iterations, jac.iterations);
@@ -1108,7 +1075,7 @@ mod tests {
     /// The blocks depend on the matrix, not on the threads: 1 and 2 threads give the same bits.
     #[test]
     fn ssor_solve_does_not_depend_on_the_thread_count() {
-        let a = laplacian_3d(16);
+        let a = laplacian(16, 0.0);
         let b: Vec<f64> = (0..a.n).map(|i| (0.3 * i as f64).cos()).collect();
         let solve = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
@@ -1124,7 +1091,7 @@ mod tests {
 
     #[test]
     fn ssor_refuses_a_relaxation_outside_0_2() {
-        let a = laplacian_3d(4);
+        let a = laplacian(4, 0.0);
         let b = vec![1.0; a.n];
         for omega in [0.0, 2.0, f64::NAN] {
             let e = bicgstab_l_ssor_in(&a, &b, &mut vec![0.0; a.n], &BicgstabOptions::default(), omega, 1, &mut SsorBuffers::default()).err().unwrap();
