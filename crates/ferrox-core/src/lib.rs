@@ -40,3 +40,27 @@ macro_rules! with_best_simd {
         }
     };
 }
+
+/// [`with_best_simd`] for code that asks for fused multiply-adds: `$fused` (which may call
+/// `f64::mul_add`) is compiled for AVX2 + FMA and taken where the CPU has both, `$plain`
+/// (which must not: without FMA `mul_add` is a slow library call) elsewhere. The two may
+/// round differently; a run on one machine always takes the same one.
+#[macro_export]
+macro_rules! with_best_simd_fma {
+    (fn $name:ident($($arg:ident: $ty:ty),*) -> $ret:ty = $fused:path, $plain:path) => {
+        fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                fn avx2_fma($($arg: $ty),*) -> $ret {
+                    $fused($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has AVX2 and FMA, checked just above
+                    return unsafe { avx2_fma($($arg),*) };
+                }
+            }
+            $plain($($arg),*)
+        }
+    };
+}

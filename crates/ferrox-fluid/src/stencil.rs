@@ -263,11 +263,194 @@ fn chol_solve<const N: usize>(l: &[[f64; N]; N], m: usize, b: &mut [f64; N]) {
     }
 }
 
-ferrox_core::with_best_simd!(fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64], lin: &mut [[f64; 3]; 3]) -> u8 = fit_one_inner);
+ferrox_core::with_best_simd_fma!(fn fit_one(rx: &[f64], ry: &[f64], rz: &[f64], w: &[f64], scratch: &mut Vec<f64>, grad: &mut [[f64; 3]], lap: &mut [f64], lin: &mut [[f64; 3]; 3]) -> u8 = fit_one_fused, fit_one_plain);
 
-/// Computes the coefficients for one particle from relative positions `rel` (already divided
-/// by R) and weights `w`. Writes into `grad` / `lap` (length = rel.len()) and the linear fit's
-/// normal matrix into `lin`, and returns the order.
+#[inline(always)]
+fn fit_one_fused(rx: &[f64], ry: &[f64], rz: &[f64], w: &[f64], scratch: &mut Vec<f64>, grad: &mut [[f64; 3]], lap: &mut [f64], lin: &mut [[f64; 3]; 3]) -> u8 {
+    fit_one_inner::<true>(rx, ry, rz, w, scratch, grad, lap, lin)
+}
+
+#[inline(always)]
+fn fit_one_plain(rx: &[f64], ry: &[f64], rz: &[f64], w: &[f64], scratch: &mut Vec<f64>, grad: &mut [[f64; 3]], lap: &mut [f64], lin: &mut [[f64; 3]; 3]) -> u8 {
+    fit_one_inner::<false>(rx, ry, rz, w, scratch, grad, lap, lin)
+}
+
+/// `a b + c`, in one rounding (a fused multiply-add) when `FUSED`: the fit's hot loops are
+/// multiply-adds, and Rust never contracts `a * b + c` by itself. Only the path compiled for
+/// a CPU with FMA asks for it (elsewhere `mul_add` would be a slow library call).
+#[inline(always)]
+fn madd<const FUSED: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FUSED {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// Lanes of the moment sums: neighbour k goes into partial sum k % LANES, so each step of a
+/// sum is one vector operation over LANES neighbours (AVX2: four doubles).
+const LANES: usize = 4;
+
+/// The K dot products sum_k a_m[k] b_m[k] of equal-length slices (a whole number of LANES),
+/// element k into partial sum k % LANES, the partial sums combined pairwise. K sums side by
+/// side (at most 8, so they stay in registers) keep the multiply-adds independent.
+#[inline(always)]
+fn multi_dot<const K: usize, const FUSED: bool>(a: [&[f64]; K], b: [&[f64]; K]) -> [f64; K] {
+    let len = a[0].len();
+    assert!(len % LANES == 0 && a.iter().chain(&b).all(|v| v.len() == len));
+    let mut s = [[0.0f64; LANES]; K];
+    for c in (0..len).step_by(LANES) {
+        for m in 0..K {
+            let (x, y) = (&a[m][c..c + LANES], &b[m][c..c + LANES]);
+            for l in 0..LANES {
+                s[m][l] = madd::<FUSED>(x[l], y[l], s[m][l]);
+            }
+        }
+    }
+    std::array::from_fn(|m| (s[m][0] + s[m][1]) + (s[m][2] + s[m][3]))
+}
+
+/// The 31 weighted moments of the fit (the six of degree 2, unfused, as [`multi_dot`] sums
+/// them; the ten of degree 3 and fifteen of degree 4 with fused multiply-adds) in the order
+/// of `fit_one_inner`, with AVX2 + FMA intrinsics: written out because the compiler did not
+/// vectorize the lane loops of [`multi_dot`] over the lanes (it emitted scalar multiply-adds,
+/// ~18,000 instructions per fit of ~105 neighbours). Each pass keeps at most ten sums of four
+/// lanes in registers; the slices are padded to whole chunks of four.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn moments_avx2_fma(rx: &[f64], ry: &[f64], rz: &[f64], w: &[f64]) -> ([f64; 6], [f64; 10], [f64; 8], [f64; 7]) {
+    use std::arch::x86_64::*;
+    let np = w.len();
+    assert!(np % 4 == 0 && rx.len() == np && ry.len() == np && rz.len() == np);
+    #[inline(always)]
+    fn hsum<const K: usize>(s: [__m256d; K]) -> [f64; K] {
+        std::array::from_fn(|m| {
+            let mut v = [0.0f64; 4];
+            // SAFETY: v holds four doubles
+            unsafe { _mm256_storeu_pd(v.as_mut_ptr(), s[m]) };
+            (v[0] + v[1]) + (v[2] + v[3])
+        })
+    }
+    // SAFETY (every load below): c + 4 <= np, the length of each slice
+    let ld = |v: &[f64], c: usize| unsafe { _mm256_loadu_pd(v.as_ptr().add(c)) };
+    let z0 = _mm256_setzero_pd();
+    let mut s2 = [z0; 6];
+    let mut s3 = [z0; 10];
+    for c in (0..np).step_by(4) {
+        let (x, y, z, wk) = (ld(rx, c), ld(ry, c), ld(rz, c), ld(w, c));
+        let (wx, wy, wz) = (_mm256_mul_pd(wk, x), _mm256_mul_pd(wk, y), _mm256_mul_pd(wk, z));
+        for (m, (f, g)) in [(wx, x), (wy, y), (wz, z), (wx, y), (wx, z), (wy, z)].into_iter().enumerate() {
+            s2[m] = _mm256_add_pd(s2[m], _mm256_mul_pd(f, g));
+        }
+        let (wxx, wyy, wzz, wxy) = (_mm256_mul_pd(wx, x), _mm256_mul_pd(wy, y), _mm256_mul_pd(wz, z), _mm256_mul_pd(wx, y));
+        for (m, (f, g)) in [(wxx, x), (wyy, y), (wzz, z), (wxx, y), (wxx, z), (wyy, x), (wyy, z), (wzz, x), (wzz, y), (wxy, z)].into_iter().enumerate() {
+            s3[m] = _mm256_fmadd_pd(f, g, s3[m]);
+        }
+    }
+    let mut s4a = [z0; 8];
+    let mut s4b = [z0; 7];
+    for c in (0..np).step_by(4) {
+        let (x, y, z, wk) = (ld(rx, c), ld(ry, c), ld(rz, c), ld(w, c));
+        let (xx, yy, zz) = (_mm256_mul_pd(x, x), _mm256_mul_pd(y, y), _mm256_mul_pd(z, z));
+        let (xy, xz, yz) = (_mm256_mul_pd(x, y), _mm256_mul_pd(x, z), _mm256_mul_pd(y, z));
+        let (wxx, wyy, wzz) = (_mm256_mul_pd(_mm256_mul_pd(wk, x), x), _mm256_mul_pd(_mm256_mul_pd(wk, y), y), _mm256_mul_pd(_mm256_mul_pd(wk, z), z));
+        for (m, (f, g)) in [(wxx, xx), (wyy, yy), (wzz, zz), (wxx, yy), (wxx, zz), (wyy, zz), (wxx, xy), (wxx, xz)].into_iter().enumerate() {
+            s4a[m] = _mm256_fmadd_pd(f, g, s4a[m]);
+        }
+        for (m, (f, g)) in [(wyy, xy), (wyy, yz), (wzz, xz), (wzz, yz), (wxx, yz), (wyy, xz), (wzz, xy)].into_iter().enumerate() {
+            s4b[m] = _mm256_fmadd_pd(f, g, s4b[m]);
+        }
+    }
+    (hsum(s2), hsum(s3), hsum(s4a), hsum(s4b))
+}
+
+/// The moments of [`moments_avx2_fma`] without FMA (the products in arrays, then
+/// [`multi_dot`]): the same degree-2 sums bit for bit, the others rounded differently.
+fn moments_plain(rx: &[f64], ry: &[f64], rz: &[f64], w: &[f64], scratch: &mut Vec<f64>) -> ([f64; 6], [f64; 10], [f64; 8], [f64; 7]) {
+    let np = w.len();
+    // the products the moments need, one array each
+    scratch.clear();
+    scratch.resize(13 * np, 0.0);
+    {
+        let (wx, rest) = scratch.split_at_mut(np);
+        let (wy, rest) = rest.split_at_mut(np);
+        let (wz, rest) = rest.split_at_mut(np);
+        let (wxx, rest) = rest.split_at_mut(np);
+        let (wyy, rest) = rest.split_at_mut(np);
+        let (wzz, rest) = rest.split_at_mut(np);
+        let (wxy, rest) = rest.split_at_mut(np);
+        let (xx, rest) = rest.split_at_mut(np);
+        let (yy, rest) = rest.split_at_mut(np);
+        let (zz, rest) = rest.split_at_mut(np);
+        let (xy, rest) = rest.split_at_mut(np);
+        let (xz, yz) = rest.split_at_mut(np);
+        for k in 0..np {
+            let (x, y, z, wk) = (rx[k], ry[k], rz[k], w[k]);
+            wx[k] = wk * x;
+            wy[k] = wk * y;
+            wz[k] = wk * z;
+            wxx[k] = wx[k] * x;
+            wyy[k] = wy[k] * y;
+            wzz[k] = wz[k] * z;
+            wxy[k] = wx[k] * y;
+            xx[k] = x * x;
+            yy[k] = y * y;
+            zz[k] = z * z;
+            xy[k] = x * y;
+            xz[k] = x * z;
+            yz[k] = y * z;
+        }
+    }
+    let arr = |q: usize| &scratch[q * np..(q + 1) * np];
+    let (wx, wy, wz, wxx, wyy, wzz, wxy) = (arr(0), arr(1), arr(2), arr(3), arr(4), arr(5), arr(6));
+    let (xx, yy, zz, xy, xz, yz) = (arr(7), arr(8), arr(9), arr(10), arr(11), arr(12));
+    // degree 2 unfused, in the lane order of `linear_fit_factor` (bit for bit the same
+    // matrix): xx yy zz xy xz yz
+    let d2 = multi_dot::<6, false>([wx, wy, wz, wx, wx, wy], [rx, ry, rz, ry, rz, rz]);
+    // degree 3: xxx yyy zzz xxy xxz xyy yyz xzz yzz xyz
+    let m3a = multi_dot::<5, false>([wxx, wyy, wzz, wxx, wxx], [rx, ry, rz, ry, rz]);
+    let m3b = multi_dot::<5, false>([wyy, wyy, wzz, wzz, wxy], [rx, rz, rx, ry, rz]);
+    let m3: [f64; 10] = std::array::from_fn(|q| if q < 5 { m3a[q] } else { m3b[q - 5] });
+    // degree 4: xxxx yyyy zzzz xxyy xxzz yyzz xxxy xxxz
+    let m4a = multi_dot::<8, false>([wxx, wyy, wzz, wxx, wxx, wyy, wxx, wxx], [xx, yy, zz, yy, zz, zz, xy, xz]);
+    // degree 4: xyyy yyyz xzzz yzzz xxyz xyyz xyzz
+    let m4b = multi_dot::<7, false>([wyy, wyy, wzz, wzz, wxx, wyy, wzz], [xy, yz, xz, yz, yz, xz, xy]);
+    (d2, m3, m4a, m4b)
+}
+
+/// Solves L L^T Y = B for four right-hand sides at once, stored term-major (`y[i][q]`: term
+/// i of right-hand side q), so each step of the substitutions is one operation on a vector
+/// of four. The same substitutions as [`chol_solve`] per right-hand side.
+#[inline(always)]
+fn chol_solve4<const FUSED: bool>(l: &[[f64; 9]; 9], y: &mut [[f64; 4]; 9]) {
+    for i in 0..9 {
+        let mut s = y[i];
+        for k in 0..i {
+            for q in 0..4 {
+                s[q] = madd::<FUSED>(-l[i][k], y[k][q], s[q]);
+            }
+        }
+        for q in 0..4 {
+            y[i][q] = s[q] / l[i][i];
+        }
+    }
+    for i in (0..9).rev() {
+        let mut s = y[i];
+        for k in i + 1..9 {
+            for q in 0..4 {
+                s[q] = madd::<FUSED>(-l[k][i], y[k][q], s[q]);
+            }
+        }
+        for q in 0..4 {
+            y[i][q] = s[q] / l[i][i];
+        }
+    }
+}
+
+/// Computes the coefficients for one particle from the neighbours' offsets `rx`, `ry`, `rz`
+/// (already divided by R) and weights `w`, padded with zeros to a whole number of [`LANES`]
+/// (`scratch`: the plain path's work space). Writes into `grad` / `lap` (length = the
+/// unpadded count) and the linear fit's normal matrix into `lin`, and returns the order.
 ///
 /// The constant of the 10-term basis is pinned to the particle's own value (the fit passes
 /// through f_i), so the 9 remaining coefficients are fitted to the differences f_j - f_i
@@ -278,70 +461,69 @@ ferrox_core::with_best_simd!(fn fit_one(rel: &[Vec3], w: &[f64], grad: &mut [[f6
 /// BiCGStab(2) needed 400-700 products per step and the run blew up at T = 0.9; pinned, 60-70
 /// products and a stable run.
 #[inline(always)]
-fn fit_one_inner(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64], lin: &mut [[f64; 3]; 3]) -> u8 {
-    // The normal matrix's lower triangle, a[i][j] += (w_k p_i) p_j neighbour by neighbour,
-    // with the rows padded to whole vectors (rows 0-3 to 4 entries, 4-7 to 8, row 8 to 12)
-    // so that the compiler updates each row with vector arithmetic (the fit 2.5x faster than
-    // with a loop over j <= i, measured at 125 neighbours on one thread); the entries j <= i are the same sums in the same
-    // order, the padding above the diagonal is never read.
-    let mut a = [[0.0f64; 12]; 9];
-    for (r, &wk) in rel.iter().zip(w) {
-        let b9 = basis(*r);
-        let mut p = [0.0f64; 12];
-        p[..9].copy_from_slice(&b9[..9]);
-        for i in 0..4 {
-            let wi = wk * p[i];
-            for j in 0..4 {
-                a[i][j] += wi * p[j];
-            }
-        }
-        for i in 4..8 {
-            let wi = wk * p[i];
-            for j in 0..8 {
-                a[i][j] += wi * p[j];
-            }
-        }
-        let wi = wk * p[8];
-        for j in 0..12 {
-            a[8][j] += wi * p[j];
-        }
+fn fit_one_inner<const FUSED: bool>(rx: &[f64], ry: &[f64], rz: &[f64], w: &[f64], scratch: &mut Vec<f64>, grad: &mut [[f64; 3]], lap: &mut [f64], lin: &mut [[f64; 3]; 3]) -> u8 {
+    // The 9 x 9 normal matrix sum_k w_k p_i p_j of the basis p = [x, y, z, x^2, y^2, z^2, xy,
+    // xz, yz] holds only the weighted moments of degree 2 to 4 of the offsets (6 + 10 + 15 =
+    // 31 sums for its 45 entries), so those are summed, each over the neighbours in vector
+    // lanes (`lane_sums`), in four passes of at most 10 sums that stay in registers (the
+    // neighbours' offsets, ~3 kB, stay in L1 between passes). Summing the 45 entries
+    // neighbour by neighbour instead spilled its accumulators and took ~150 instructions per
+    // neighbour.
+    // (the offsets and weights padded with zeros to whole chunks of LANES; a zero weight adds
+    // nothing)
+    let n = grad.len();
+    let np = w.len();
+    debug_assert!(np % LANES == 0 && n <= np && n + LANES > np);
+    #[cfg(target_arch = "x86_64")]
+    let (d2, m3, m4a, m4b) = if FUSED {
+        // SAFETY: FUSED is only compiled into `fit_one`'s AVX2 + FMA path, taken where the
+        // CPU has both
+        unsafe { moments_avx2_fma(rx, ry, rz, w) }
+    } else {
+        moments_plain(rx, ry, rz, w, scratch)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let (d2, m3, m4a, m4b) = moments_plain(rx, ry, rz, w, scratch);
+    let m2 = [[d2[0], d2[3], d2[4]], [d2[3], d2[1], d2[5]], [d2[4], d2[5], d2[2]]];
+    // the moments by exponent (i, j, k) of x^i y^j z^k, i + j + k in 2..=4
+    let mut mom = [[[0.0f64; 5]; 5]; 5];
+    for (e, v) in [(2, 0, 0), (0, 2, 0), (0, 0, 2), (1, 1, 0), (1, 0, 1), (0, 1, 1)].iter().zip([m2[0][0], m2[1][1], m2[2][2], m2[0][1], m2[0][2], m2[1][2]]) {
+        mom[e.0][e.1][e.2] = v;
     }
-    let mut a9 = [[0.0f64; 9]; 9];
-    for i in 0..9 {
-        for j in 0..=i {
-            a9[i][j] = a[i][j];
-            a9[j][i] = a[i][j];
-        }
+    let e3 = [(3, 0, 0), (0, 3, 0), (0, 0, 3), (2, 1, 0), (2, 0, 1), (1, 2, 0), (0, 2, 1), (1, 0, 2), (0, 1, 2), (1, 1, 1)];
+    for (e, v) in e3.iter().zip(m3) {
+        mom[e.0][e.1][e.2] = v;
     }
-    let a = a9;
-    for i in 0..3 {
-        lin[i] = [a[i][0], a[i][1], a[i][2]];
+    let e4a = [(4, 0, 0), (0, 4, 0), (0, 0, 4), (2, 2, 0), (2, 0, 2), (0, 2, 2), (3, 1, 0), (3, 0, 1)];
+    for (e, v) in e4a.iter().zip(m4a) {
+        mom[e.0][e.1][e.2] = v;
     }
+    let e4b = [(1, 3, 0), (0, 3, 1), (1, 0, 3), (0, 1, 3), (2, 1, 1), (1, 2, 1), (1, 1, 2)];
+    for (e, v) in e4b.iter().zip(m4b) {
+        mom[e.0][e.1][e.2] = v;
+    }
+    const EXP: [(usize, usize, usize); 9] = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (2, 0, 0), (0, 2, 0), (0, 0, 2), (1, 1, 0), (1, 0, 1), (0, 1, 1)];
+    let a: [[f64; 9]; 9] = std::array::from_fn(|i| std::array::from_fn(|j| mom[EXP[i].0 + EXP[j].0][EXP[i].1 + EXP[j].1][EXP[i].2 + EXP[j].2]));
+    *lin = m2;
     let mut l = a;
-    if rel.len() >= MIN_QUADRATIC_NEIGHBOURS && cholesky(&mut l, 9) {
-        // y_k = A^-1 e_k for x, y, z; y_L = A^-1 * 2 (e_xx + e_yy + e_zz)
-        let mut ys = [[0.0f64; 9]; 4];
-        for c in 0..3 {
-            ys[c][c] = 1.0;
-            chol_solve(&l, 9, &mut ys[c]);
-        }
-        ys[3][3] = 2.0;
-        ys[3][4] = 2.0;
-        ys[3][5] = 2.0;
-        chol_solve(&l, 9, &mut ys[3]);
-        // c_q = w_k sum_i p_i y_q,i for the four q at once (one vector of four per term i)
+    if n >= MIN_QUADRATIC_NEIGHBOURS && cholesky(&mut l, 9) {
+        // y_q = A^-1 e_q for x, y, z and y_L = A^-1 * 2 (e_xx + e_yy + e_zz), the four
+        // solved together, term-major (yt[i][q])
         let mut yt = [[0.0f64; 4]; 9];
-        for (q, y) in ys.iter().enumerate() {
-            for i in 0..9 {
-                yt[i][q] = y[i];
-            }
+        for c in 0..3 {
+            yt[c][c] = 1.0;
         }
-        for (k, (r, &wk)) in rel.iter().zip(w).enumerate() {
-            let p = basis(*r);
+        for i in 3..6 {
+            yt[i][3] = 2.0;
+        }
+        chol_solve4::<FUSED>(&l, &mut yt);
+        // c_q = w_k sum_i p_i y_q,i for the four q at once (one vector of four per term i)
+        for k in 0..n {
+            let (p, wk) = (basis([rx[k], ry[k], rz[k]]), w[k]);
             let mut c = [0.0f64; 4];
             for i in 0..9 {
                 for q in 0..4 {
-                    c[q] += p[i] * yt[i][q];
+                    c[q] = madd::<FUSED>(p[i], yt[i][q], c[q]);
                 }
             }
             grad[k] = [wk * c[0], wk * c[1], wk * c[2]];
@@ -355,13 +537,14 @@ fn fit_one_inner(rel: &[Vec3], w: &[f64], grad: &mut [[f64; 3]], lap: &mut [f64]
             l3[i][j] = a[i][j];
         }
     }
-    if rel.len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut l3, 3) {
+    if n >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut l3, 3) {
         let mut ys = [[0.0f64; 3]; 3];
         for c in 0..3 {
             ys[c][c] = 1.0;
             chol_solve(&l3, 3, &mut ys[c]);
         }
-        for (k, (r, &wk)) in rel.iter().zip(w).enumerate() {
+        for k in 0..n {
+            let (r, wk) = ([rx[k], ry[k], rz[k]], w[k]);
             for c in 0..3 {
                 grad[k][c] = wk * (r[0] * ys[c][0] + r[1] * ys[c][1] + r[2] * ys[c][2]);
             }
@@ -499,20 +682,29 @@ impl Stencils {
         self.has_lin.extend_from_slice(needs);
         let rows = rows_mut(&mut self.grad, ptr).into_par_iter().zip(rows_mut(&mut self.lap, ptr)).zip(self.order.par_iter_mut().zip(self.lin.par_iter_mut()));
         rows.enumerate().with_min_len(64).for_each_init(
-            Vec::new,
-            |rel: &mut Vec<Vec3>, (i, ((g, l), (o, lin)))| {
+            || [Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new()],
+            |[rx, ry, rz, rw, scratch]: &mut [Vec<f64>; 5], (i, ((g, l), (o, lin)))| {
                 if !needs[i] {
                     g.iter_mut().for_each(|v| *v = [0.0; 3]);
                     l.iter_mut().for_each(|v| *v = 0.0);
                     return;
                 }
                 let rng = ptr[i]..ptr[i + 1];
-                rel.clear();
-                rel.extend(nbr[rng.clone()].iter().map(|&j| {
+                // the scaled offsets and weights, one array each, padded with zeros to whole
+                // chunks of the fit's vector lanes
+                let padded = rng.len().div_ceil(LANES) * LANES;
+                for v in [&mut *rx, &mut *ry, &mut *rz, &mut *rw] {
+                    v.resize(padded, 0.0);
+                    v[rng.len()..].iter_mut().for_each(|e| *e = 0.0);
+                }
+                for (k, (&j, &wk)) in nbr[rng.clone()].iter().zip(&w[rng.clone()]).enumerate() {
                     let d = sub(x[j as usize], x[i]);
-                    [d[0] * inv_r, d[1] * inv_r, d[2] * inv_r]
-                }));
-                *o = fit_one(rel, &w[rng.clone()], g, l, lin);
+                    rx[k] = d[0] * inv_r;
+                    ry[k] = d[1] * inv_r;
+                    rz[k] = d[2] * inv_r;
+                    rw[k] = wk;
+                }
+                *o = fit_one(rx, ry, rz, rw, scratch, g, l, lin);
                 if *o == 2 {
                     // the centre coefficient is -sum(l): it must be negative and dominant
                     let centre: f64 = l.iter().sum::<f64>();
@@ -607,9 +799,9 @@ impl Stencils {
     /// only (e.g. fluid neighbours for a field that walls do not carry); zero when those
     /// neighbours do not determine the fit.
     pub fn linear_gradient_over(&self, x: &[Vec3], i: usize, f: &[f64], include: impl Fn(usize) -> bool) -> Vec3 {
-        // every neighbour included (the interior): the same sums as the full linear fit, whose
-        // normal matrix is kept (bit for bit the loop below)
-        if self.has_lin.get(i) == Some(&true) && self.range(i).all(|k| include(self.nbr[k] as usize)) {
+        // every neighbour included (the interior): the full linear fit, whose normal matrix is
+        // kept (or summed again in the kept matrix's order)
+        if self.range(i).all(|k| include(self.nbr[k] as usize)) {
             return self.linear_gradient(x, i, f);
         }
         let rad = self.radius;
@@ -649,19 +841,24 @@ impl Stencils {
             let mut a = self.lin[i];
             return (self.range(i).len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a);
         }
-        let rad = self.radius;
-        let inv_rad = 1.0 / rad;
-        let mut a = [[0.0f64; 3]; 3];
-        for k in self.range(i) {
+        let inv_rad = 1.0 / self.radius;
+        let rng = self.range(i);
+        // the sums of the quadratic fit's unfused degree-2 moments (`multi_dot`'s lanes and
+        // order), so a kept and a summed-again matrix are the same bit for bit
+        let mut s = [[0.0f64; LANES]; 6];
+        for (q, k) in rng.clone().enumerate() {
             let d = sub(x[self.nbr[k] as usize], x[i]);
             let r = [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad];
-            for p in 0..3 {
-                for q in 0..3 {
-                    a[p][q] += self.w[k] * r[p] * r[q];
-                }
+            let wk = self.w[k];
+            let (wx, wy, wz) = (wk * r[0], wk * r[1], wk * r[2]);
+            let l = q % LANES;
+            for (m, (f, g)) in [(wx, r[0]), (wy, r[1]), (wz, r[2]), (wx, r[1]), (wx, r[2]), (wy, r[2])].into_iter().enumerate() {
+                s[m][l] += f * g;
             }
         }
-        (self.range(i).len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a)
+        let d: [f64; 6] = std::array::from_fn(|m| (s[m][0] + s[m][1]) + (s[m][2] + s[m][3]));
+        let mut a = [[d[0], d[3], d[4]], [d[3], d[1], d[5]], [d[4], d[5], d[2]]];
+        (rng.len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a)
     }
 
     /// Solves the linear fit with the factor `l` for the differences `df(j)` [1/m].
@@ -781,6 +978,85 @@ mod tests {
             }
         }
         x
+    }
+
+    #[test]
+    fn fused_and_plain_fits_agree() {
+        // the fit's two paths (AVX2 + FMA intrinsics where the CPU has them, plain arithmetic
+        // elsewhere) on the offsets of a jittered cloud's interior and face particles: the
+        // degree-2 moments bit for bit (the linear fit's kept matrix), the others and the
+        // coefficients to rounding (1e-12 relative: the fit's normal matrix has a condition
+        // number ~1e3 in scaled coordinates, so FMA's different rounding moves the
+        // coefficients by ~1e-13)
+        let h = 1e-3;
+        let x = cloud(9, h, 0.5, 11);
+        let needs = vec![true; x.len()];
+        let (st, _) = Stencils::build(&x, &needs, 3.1 * h, h);
+        let inv_r = 1.0 / st.radius;
+        let mut checked = 0;
+        for i in (0..x.len()).step_by(7) {
+            let rng = st.range(i);
+            let np = rng.len().div_ceil(LANES) * LANES;
+            let mut r = vec![vec![0.0; np]; 4];
+            for (k, q) in rng.clone().enumerate() {
+                let d = sub(x[st.nbr[q] as usize], x[i]);
+                for c in 0..3 {
+                    r[c][k] = d[c] * inv_r;
+                }
+                r[3][k] = st.w[q];
+            }
+            let mut scratch = Vec::new();
+            let plain = moments_plain(&r[0], &r[1], &r[2], &r[3], &mut scratch);
+            let n = rng.len();
+            let (mut gp, mut lp, mut linp) = (vec![[0.0; 3]; n], vec![0.0; n], [[0.0; 3]; 3]);
+            let op = fit_one_plain(&r[0], &r[1], &r[2], &r[3], &mut scratch, &mut gp, &mut lp, &mut linp);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU has AVX2 and FMA, checked just above
+                let fused = unsafe { moments_avx2_fma(&r[0], &r[1], &r[2], &r[3]) };
+                assert_eq!(plain.0, fused.0, "particle {i}");
+                let scale = plain.0.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                for (a, b) in plain.1.iter().chain(&plain.2).chain(&plain.3).zip(fused.1.iter().chain(&fused.2).chain(&fused.3)) {
+                    assert!((a - b).abs() <= 1e-14 * scale, "particle {i}: {a} vs {b}");
+                }
+                let (mut gf, mut lf, mut linf) = (vec![[0.0; 3]; n], vec![0.0; n], [[0.0; 3]; 3]);
+                let of = fit_one(&r[0], &r[1], &r[2], &r[3], &mut scratch, &mut gf, &mut lf, &mut linf);
+                assert_eq!((op, linp), (of, linf), "particle {i}");
+                let gs = gp.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                let ls = lp.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                for k in 0..n {
+                    for c in 0..3 {
+                        assert!((gp[k][c] - gf[k][c]).abs() <= 1e-12 * gs, "particle {i}");
+                    }
+                    assert!((lp[k] - lf[k]).abs() <= 1e-12 * ls, "particle {i}");
+                }
+                checked += 1;
+            }
+            // the plain path alone: exact for a quadratic (to 1e-10 relative, as the fused
+            // path in `exact_for_quadratics_on_a_perturbed_cloud`)
+            if op == 2 {
+                let f = |p: Vec3| 1.0 + 2.0 * p[0] - p[1] + 0.5 * p[2] + 3.0 * p[0] * p[0] + p[1] * p[1] - 2.0 * p[2] * p[2] + p[0] * p[1] - p[1] * p[2];
+                let fi = f(x[i]);
+                let (mut g, mut l) = ([0.0; 3], 0.0);
+                for (k, q) in rng.clone().enumerate() {
+                    let df = f(x[st.nbr[q] as usize]) - fi;
+                    for c in 0..3 {
+                        g[c] += gp[k][c] * inv_r * df;
+                    }
+                    l += lp[k] * inv_r * inv_r * df;
+                }
+                let p = x[i];
+                let ge = [2.0 + 6.0 * p[0] + p[1], -1.0 + 2.0 * p[1] + p[0] - p[2], 0.5 - 4.0 * p[2] - p[1]];
+                for c in 0..3 {
+                    assert!((g[c] - ge[c]).abs() < 1e-10 * 10.0, "particle {i}: gradient {g:?} vs {ge:?}");
+                }
+                assert!((l - 4.0).abs() < 1e-10 * 10.0, "particle {i}: laplacian {l}");
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            assert!(checked > 50);
+        }
     }
 
     #[test]
