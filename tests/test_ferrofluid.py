@@ -125,6 +125,7 @@ def test_voxel_below_spacing_is_refused():
     ("geometry.depth=0.0047", "depth"),
     ("magnetics.force='maxwell'", "force"),
     ("magnetics=null", "magnetics"),
+    ("magnetics.partial_near=5", "partial_near"),
 ])
 def test_bad_dome_case_is_refused_before_work(tmp_path, capsys, override, field):
     out = tmp_path / "bad"
@@ -173,3 +174,28 @@ def test_bad_resolve_displacement_is_refused():
     mag = fx.CuboidMagnet(center=(0, 0, -0.01), size=(0.01,) * 3, polarization=(0, 0, 0.3))
     with pytest.raises(ValueError, match="resolve_displacement"):
         fx.FerrofluidMagnetics([mag], chi=0.5, solve="direct", resolve_displacement=-0.1)
+
+
+def test_partial_cells_accuracy_reaches_the_grouped_solve():
+    # a layer 5 mm deep of 1 mm particles under a magnet on 2 mm voxels, its top voxel layer
+    # half full (partly filled voxels next to full ones; 6912 voxels, enough for the FFT
+    # solve, which the option is for): the partly filled voxels' FFT product with its
+    # exact tensors to 6 voxels against 8 (the default) and dense blocks. Bounds: that product
+    # is within 5e-6 (near 6) and 5e-7 (near 8) of dense blocks on a cut surface layer
+    # (docs/benchmarks.md), so the magnetizations must differ (the option reaches the solve)
+    # but by less than 1e-5 of the largest
+    mag = fx.CuboidMagnet(center=(0, 0, -0.01), size=(0.01,) * 3, polarization=(0, 0, 0.5))
+    x = fx.fluid_block((-0.048, -0.048, 0.0), (0.048, 0.048, 0.005), 1e-3)
+    out = {}
+    for name, pc in [("dense", None), ("near8", fx.PartialCells()), ("near6", fx.PartialCells(near=6.0))]:
+        m = fx.FerrofluidMagnetics([mag], chi=0.5, voxel=2e-3, partial_cells=pc)
+        sim = fx.FluidSimulation(x, spacing=1e-3, density=1400.0, magnetics=m, dt=1e-5)
+        sim.run(steps=1)
+        out[name] = np.array(sim.magnetization)
+        assert sim.magnetic_stats()["elements"] > 5000  # above the dense solve's 15,000 unknowns
+    scale = np.abs(out["dense"]).max()
+    assert scale > 0
+    d8 = np.abs(out["near8"] - out["dense"]).max() / scale
+    d6 = np.abs(out["near6"] - out["dense"]).max() / scale
+    assert 0 < d8 < 1e-5 and 0 < d6 < 1e-5
+    assert not np.array_equal(out["near6"], out["near8"])

@@ -21,6 +21,7 @@ from . import _core
 from ._validate import points as _points
 from ._validate import scalar as _scalar
 from ._validate import vec3 as _vec3
+from .magnetics import PartialCells, _partial
 
 SolverError = _core.SolverError
 
@@ -203,13 +204,16 @@ class FerrofluidMagnetics:
     or ``"body-force"`` (grad(phi) in the predictor). ``grouping``: ``"bin"`` (the thesis's
     voxels, each particle in the voxel holding its centre) or ``"smooth"`` (trilinear spread
     onto a fixed voxel lattice: magnetizations continuous in the particle positions, so held
-    solutions move smoothly; see ``MagneticSystem.solve``)."""
+    solutions move smoothly; see ``MagneticSystem.solve``). ``partial_cells``: the accuracy of
+    the grouped solve's product for the partly filled voxels (a ``ferrox.PartialCells``; None
+    for dense blocks)."""
 
     def __init__(self, sources=(), applied_H=None, applied_B=None, *, chi: float, solve: str = "grouped",
                  voxel: float | None = None, min_particles: int = 1, force: str = "kelvin", every: int = 1,
                  tolerance: float = 1e-8, formulation: str = "potential", resolve_displacement: float = 0.0,
-                 grouping: str = "bin"):
+                 grouping: str = "bin", partial_cells: PartialCells | None = PartialCells()):
         from .magnetics import external_sources
+        self.partial_cells = _partial(partial_cells)
         self.sources, self.applied_H = external_sources(sources, applied_H, applied_B)
         if not self.sources and not np.any(self.applied_H != 0):
             raise ValueError("invalid magnetics: no sources and no applied field")
@@ -250,7 +254,8 @@ class FerrofluidMagnetics:
         if self.solve == "grouped" and self.voxel < spacing:
             raise ValueError(f"invalid magnetics.voxel = {self.voxel}: at least the particle spacing {spacing} m")
         sim.set_magnetics(self._core_system(), self.chi, self.solve, self.voxel, self.min_particles, self.force,
-                          self.every, self.tolerance, self.formulation, self.resolve_displacement, self.grouping)
+                          self.every, self.tolerance, self.formulation, self.resolve_displacement, self.grouping,
+                          self.partial_cells)
 
 
 def ferrofluid_force_check(magnetics: FerrofluidMagnetics, positions, area, spacing: float,

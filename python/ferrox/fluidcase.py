@@ -34,6 +34,7 @@ from pydantic import Field, model_validator
 from . import fluid as fl
 from .config import CoilSpec, ConductorSpec, MagnetSpec, Vec3, _Strict  # noqa: F401
 from .io import write_csv, write_points_vtp, write_text
+from .magnetics import PartialCells
 
 
 class FluidSpec(_Strict):
@@ -82,6 +83,10 @@ class FerrofluidSpec(_Strict):
     resolve_displacement: float = Field(0.0, ge=0, description="solve again once a fluid particle has moved this many "
                                         "spacings since the last solve (0: every `every` steps)")
     tolerance: float = Field(1e-8, gt=0, lt=1, description="GMRES relative residual")
+    partial_near: float = Field(8.0, ge=6, le=20, description="the grouped solve's partly filled voxels: the exact "
+                                "tensor for voxel pairs closer than this many voxels, the others through the voxel "
+                                "lattice's FFT (7 nodes per axis); 8 keeps that product within 5e-7 of dense blocks, "
+                                "6 within 5e-6 (docs/benchmarks.md)")
     formulation: Literal["potential", "body-force"] = Field(
         "potential", description="the force through the free-surface pressure of P - phi, or grad(phi) as a body force")
 
@@ -200,7 +205,8 @@ def _ferrofluid(case: FluidCase) -> fl.FerrofluidMagnetics | None:
     return fl.FerrofluidMagnetics(magnet_sources(case), applied_H=m.applied_H, chi=m.mu_r - 1.0, solve=m.solve,
                                   voxel=voxel if m.solve == "grouped" else None, min_particles=m.min_particles,
                                   force=m.force, every=m.every, tolerance=m.tolerance, formulation=m.formulation,
-                                  resolve_displacement=m.resolve_displacement, grouping=m.grouping)
+                                  resolve_displacement=m.resolve_displacement, grouping=m.grouping,
+                                  partial_cells=PartialCells(stencil=7, near=m.partial_near))
 
 
 def _simulation(case: FluidCase, x, w, v) -> fl.FluidSimulation:

@@ -110,9 +110,11 @@ impl FluidSim {
     /// `voxel` [m], dropped below `min_particles`) or "direct"; `model`: "kelvin" or
     /// "thesis"; a magnetic update every `every` steps, or once a fluid particle has moved
     /// `resolve_displacement` spacings (> 0; `every` the longest hold then); GMRES `tolerance`.
-    #[pyo3(signature = (system, chi, solve, voxel, min_particles, model, every, tolerance, formulation="potential", resolve_displacement=0.0, grouping="bin"))]
+    /// `partial`: (stencil, near) of the partly filled voxels' FFT product, None for dense
+    /// blocks.
+    #[pyo3(signature = (system, chi, solve, voxel, min_particles, model, every, tolerance, formulation="potential", resolve_displacement=0.0, grouping="bin", partial=Some((7, 8.0))))]
     #[allow(clippy::too_many_arguments)]
-    fn set_magnetics(&mut self, system: &crate::System, chi: f64, solve: &str, voxel: f64, min_particles: usize, model: &str, every: u64, tolerance: f64, formulation: &str, resolve_displacement: f64, grouping: &str) -> PyResult<()> {
+    fn set_magnetics(&mut self, system: &crate::System, chi: f64, solve: &str, voxel: f64, min_particles: usize, model: &str, every: u64, tolerance: f64, formulation: &str, resolve_displacement: f64, grouping: &str, partial: Option<(usize, f64)>) -> PyResult<()> {
         let fill = crate::parse_fill(grouping)?;
         let form = match formulation {
             "potential" => ferrox_coupling::Formulation::Potential,
@@ -135,6 +137,7 @@ impl FluidSim {
         }
         let mut opts = ferrox_magnetics::SolveOptions::default();
         opts.gmres.tolerance = tolerance;
+        opts.partial = crate::partial_options(partial)?;
         let spacing = self.sim.params.spacing;
         let mut m = ferrox_coupling::FerrofluidMagnetics::new(system.sources.clone(), chi, spacing, solve, opts, model, every).map_err(to_py)?;
         m.formulation = form;
