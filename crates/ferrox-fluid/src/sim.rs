@@ -1293,6 +1293,11 @@ impl FluidSim {
         // dam break then ran away at T = 0.98 (docs/validation.md).
         if prm.collision_distance > 0.0 {
             let cdist = prm.collision_distance * prm.spacing;
+            // pairs beyond this squared distance are beyond cdist whatever the rounding of the
+            // square root, so only the few closer ones take one (the test below then decides,
+            // as before: the same pairs bit for bit); a square root per neighbour was ~1 % of
+            // the 0.5 mm dome's step
+            let cdist2 = cdist * cdist * (1.0 + 1e-12);
             let k = 0.5 * (1.0 + prm.collision_restitution);
             let dv: Vec<Option<Vec3>> = (0..n_real)
                 .into_par_iter()
@@ -1309,7 +1314,11 @@ impl FluidSim {
                             continue;
                         }
                         let xij = sub(self.x[i], self.x[j]);
-                        let r = norm(xij);
+                        let r2 = dot(xij, xij);
+                        if r2 >= cdist2 {
+                            continue;
+                        }
+                        let r = r2.sqrt();
                         if r >= cdist || r == 0.0 {
                             continue;
                         }
@@ -1358,42 +1367,52 @@ impl FluidSim {
         // of particles of a fluid at rest every step, docs/benchmarks.md.) The distance is
         // continuous in the position, so a small drift gets a small correction.
         let g = WALL_GUARD * prm.spacing;
-        let mut guard = 0usize;
-        for i in 0..n_real {
-            if !fluid[i] {
-                continue;
-            }
-            let mut moved = false;
-            // two sweeps: a move away from one wall particle can bring another (a corner) closer
-            for _ in 0..2 {
-                for k in st.range(i) {
-                    let j = st.nbr[k] as usize;
-                    if fluid[j] {
-                        continue;
-                    }
-                    let rel = sub(xnew[i], self.x[j]);
-                    let r2 = dot(rel, rel);
-                    if r2 >= g * g {
-                        continue;
-                    }
-                    let nw = self.wall_normal[j];
-                    // the step s along nw with |rel + s nw| = g (r2 < g^2, so the root is real)
-                    let rn = dot(rel, nw);
-                    let s = -rn + (rn * rn - r2 + g * g).sqrt();
-                    for c in 0..3 {
-                        xnew[i][c] += s * nw[c];
-                    }
-                    let un = dot(unew[i], nw);
-                    if un < 0.0 {
-                        for c in 0..3 {
-                            unew[i][c] -= un * nw[c];
-                        }
-                    }
-                    moved = true;
+        // (each particle's moves read the fixed walls and write only its own position and
+        // velocity, so the particles are guarded in parallel, the same result bit for bit)
+        let (wx, wn) = (&self.x, &self.wall_normal);
+        let guard: usize = xnew[..n_real]
+            .par_iter_mut()
+            .zip(unew[..n_real].par_iter_mut())
+            .enumerate()
+            .with_min_len(256)
+            .map(|(i, (xi, ui))| {
+                if !fluid[i] {
+                    return 0;
                 }
-            }
-            guard += moved as usize;
-        }
+                let mut moved = false;
+                // two sweeps: a move away from one wall particle can bring another (a corner)
+                // closer
+                for _ in 0..2 {
+                    for k in st.range(i) {
+                        let j = st.nbr[k] as usize;
+                        if fluid[j] {
+                            continue;
+                        }
+                        let rel = sub(*xi, wx[j]);
+                        let r2 = dot(rel, rel);
+                        if r2 >= g * g {
+                            continue;
+                        }
+                        let nw = wn[j];
+                        // the step s along nw with |rel + s nw| = g (r2 < g^2, so the root is
+                        // real)
+                        let rn = dot(rel, nw);
+                        let s = -rn + (rn * rn - r2 + g * g).sqrt();
+                        for c in 0..3 {
+                            xi[c] += s * nw[c];
+                        }
+                        let un = dot(*ui, nw);
+                        if un < 0.0 {
+                            for c in 0..3 {
+                                ui[c] -= un * nw[c];
+                            }
+                        }
+                        moved = true;
+                    }
+                }
+                moved as usize
+            })
+            .sum();
         rep.wall_guard = guard;
         // back into the period box
         let (lo, hi) = prm.bounds;
