@@ -314,8 +314,9 @@ fn multi_dot<const K: usize, const FUSED: bool>(a: [&[f64]; K], b: [&[f64]; K]) 
 /// them; the ten of degree 3 and fifteen of degree 4 with fused multiply-adds) in the order
 /// of `fit_one_inner`, with AVX2 + FMA intrinsics: written out because the compiler did not
 /// vectorize the lane loops of [`multi_dot`] over the lanes (it emitted scalar multiply-adds,
-/// ~18,000 instructions per fit of ~105 neighbours). Each pass keeps at most ten sums of four
-/// lanes in registers; the slices are padded to whole chunks of four.
+/// ~18,000 instructions per fit of ~105 neighbours). Two passes over the neighbours (degrees
+/// 2 and 3: 16 sums; degree 4: 15), each sum a register of four lanes; the slices are padded
+/// to whole chunks of four.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn moments_avx2_fma(rx: &[f64], ry: &[f64], rz: &[f64], w: &[f64]) -> ([f64; 6], [f64; 10], [f64; 8], [f64; 7]) {
@@ -465,10 +466,9 @@ fn fit_one_inner<const FUSED: bool>(rx: &[f64], ry: &[f64], rz: &[f64], w: &[f64
     // The 9 x 9 normal matrix sum_k w_k p_i p_j of the basis p = [x, y, z, x^2, y^2, z^2, xy,
     // xz, yz] holds only the weighted moments of degree 2 to 4 of the offsets (6 + 10 + 15 =
     // 31 sums for its 45 entries), so those are summed, each over the neighbours in vector
-    // lanes (`lane_sums`), in four passes of at most 10 sums that stay in registers (the
-    // neighbours' offsets, ~3 kB, stay in L1 between passes). Summing the 45 entries
-    // neighbour by neighbour instead spilled its accumulators and took ~150 instructions per
-    // neighbour.
+    // lanes of four (`moments_avx2_fma`, or `moments_plain` without FMA; the neighbours'
+    // offsets, ~3 kB, stay in L1 between their passes). Summing the 45 entries neighbour by
+    // neighbour instead spilled its accumulators and took ~150 instructions per neighbour.
     // (the offsets and weights padded with zeros to whole chunks of LANES; a zero weight adds
     // nothing)
     let n = grad.len();
