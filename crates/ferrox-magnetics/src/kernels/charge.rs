@@ -22,7 +22,9 @@
 //! Accuracy (tests): the mean inverse distance of two points in a unit cube (1.8823126) to 5e-5,
 //! a unit square's self integral and a cube's self-demagnetization from its two face charges
 //! (1/3) to 1e-4, the far rule within 1e-6 of the near rule where they meet; symmetric,
-//! G_ab(d) = G_ba(-d), exactly for a cell and a face and to 1e-6 for two faces.
+//! G_ab(d) = G_ba(-d), exactly for a cell and a face and to 1e-6 for two faces. From 8 cells
+//! apart the pairs are the moment expansion of the mean inverse distance to fourth order
+//! ([`multipole`], 2e-7 of the quadrature there), exactly symmetric.
 
 use std::f64::consts::PI;
 
@@ -156,8 +158,79 @@ pub fn element_pair(target: Element, source: Element, offset: [i64; 3]) -> f64 {
     if let (Element::Cell, Element::Face(_)) = (target, source) {
         return element_pair(source, target, [-offset[0], -offset[1], -offset[2]]);
     }
+    if centre_distance(target, source, offset) >= MULTIPOLE_MIN_DISTANCE {
+        return multipole(target, source, offset);
+    }
     let near = offset.iter().all(|o| o.abs() <= 2);
     integrate(target, source, offset, points_per_direction(target, near))
+}
+
+/// From this distance between the elements' centres (in cells) on, [`element_pair`] takes the
+/// moment expansion ([`multipole`]) instead of the quadrature: within 2e-7 of the 4-point rule
+/// there and falling as R^-6 (test; the near pairs' own quadrature error is 5e-5, 250x more),
+/// and ~1000x cheaper, which is what makes a kernel of every offset of a large lattice
+/// affordable (8 log/atan corners at each of 9-27 points for the rule).
+pub const MULTIPOLE_MIN_DISTANCE: f64 = 8.0;
+
+/// An element's centre relative to its integer position.
+fn element_centre(e: Element) -> [f64; 3] {
+    match e {
+        Element::Cell => [0.5; 3],
+        Element::Face(d) => {
+            let mut c = [0.5; 3];
+            c[d] = 0.0;
+            c
+        }
+    }
+}
+
+/// The vector between the centres of a target at the origin and a source at `offset`.
+fn centre_vector(target: Element, source: Element, offset: [i64; 3]) -> [f64; 3] {
+    let (ca, cb) = (element_centre(target), element_centre(source));
+    std::array::from_fn(|d| offset[d] as f64 + cb[d] - ca[d])
+}
+
+fn centre_distance(target: Element, source: Element, offset: [i64; 3]) -> f64 {
+    let x = centre_vector(target, source, offset);
+    (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt()
+}
+
+/// `G_ab` by the moment expansion of the mean inverse distance about the centres' distance
+/// `R`: with `u = y - x - R` (the two points' offsets from their centres, independent and
+/// uniform along each axis an element spans, hence even, with independent components),
+/// `E 1/|R + u| = f + (1/2) E[u_i u_j] f_ij + (1/24) E[u_i u_j u_k u_l] f_ijkl + O(|u|^6 / R^7)`,
+/// `f = 1/R`. Per axis `d`, `E u_d^2 = v_a + v_b` and `E u_d^4 = k_a + 6 v_a v_b + k_b` with
+/// `v = 1/12`, `k = 1/80` where the element spans the axis and 0 where it does not (a face
+/// along its normal); mixed fourth moments `E u_d^2 u_e^2` are products of second ones. The
+/// derivatives of 1/R: `f_dd = (3 x_d^2 - R^2) / R^5`, `f_dddd = 105 x_d^4 / R^9 - 90 x_d^2 /
+/// R^7 + 9 / R^5`, `f_ddee = 105 x_d^2 x_e^2 / R^9 - 15 (x_d^2 + x_e^2) / R^7 + 3 / R^5`.
+pub fn multipole(target: Element, source: Element, offset: [i64; 3]) -> f64 {
+    let x = centre_vector(target, source, offset);
+    let r2 = x[0] * x[0] + x[1] * x[1] + x[2] * x[2];
+    let r = r2.sqrt();
+    let (r5, r7, r9) = (r2 * r2 * r, r2 * r2 * r2 * r, r2 * r2 * r2 * r2 * r);
+    let spans = |e: Element, d: usize| !matches!(e, Element::Face(k) if k == d);
+    let mut m2 = [0.0; 3];
+    let mut m4 = [0.0; 3];
+    for d in 0..3 {
+        let (va, vb) = (if spans(target, d) { 1.0 / 12.0 } else { 0.0 }, if spans(source, d) { 1.0 / 12.0 } else { 0.0 });
+        let (ka, kb) = (if spans(target, d) { 1.0 / 80.0 } else { 0.0 }, if spans(source, d) { 1.0 / 80.0 } else { 0.0 });
+        m2[d] = va + vb;
+        m4[d] = ka + 6.0 * va * vb + kb;
+    }
+    let x2 = [x[0] * x[0], x[1] * x[1], x[2] * x[2]];
+    let mut second = 0.0;
+    let mut fourth = 0.0;
+    for d in 0..3 {
+        second += m2[d] * (3.0 * x2[d] - r2) / r5;
+        fourth += m4[d] * (105.0 * x2[d] * x2[d] / r9 - 90.0 * x2[d] / r7 + 9.0 / r5);
+        for e in 0..3 {
+            if e != d {
+                fourth += 3.0 * m2[d] * m2[e] * (105.0 * x2[d] * x2[e] / r9 - 15.0 * (x2[d] + x2[e]) / r7 + 3.0 / r5);
+            }
+        }
+    }
+    (1.0 / r + 0.5 * second + fourth / 24.0) / (4.0 * PI)
 }
 
 /// (1 / 4 pi) times the source's potential integrated over the target by `m` Gauss points per
@@ -299,6 +372,29 @@ mod tests {
                 let rel = (g * 4.0 * PI * r - 1.0).abs();
                 let bound = if a == Element::Cell && b == Element::Cell { 1e-6 } else { 0.2 / (r * r) };
                 assert!(rel < bound, "{a:?} {b:?}: {rel:e} (bound {bound:e})");
+            }
+        }
+    }
+
+    #[test]
+    fn moment_expansion_agrees_with_the_quadrature_where_it_takes_over() {
+        // from MULTIPOLE_MIN_DISTANCE on, the expansion against the 4-point rule (the 3-point
+        // rule is within 1.2e-9 of it there). The expansion's error is its first omitted
+        // term's, O(|u|^6 / R^6) relative: 1.6e-7 at most at distance 8 (two x-faces in line),
+        // 2.6e-9 at 16, a factor 64 for 2. Bound 2e-7 at 8; 4e-9 at 16 checks the order.
+        for &a in &Element::ALL {
+            for &b in &Element::ALL {
+                for (d, bound) in [([8i64, 0, 0], 2e-7), ([0, 8, 1], 2e-7), ([5, 5, 5], 2e-7), ([6, -5, 2], 2e-7), ([0, 0, -9], 2e-7), ([16, 0, 0], 4e-9)] {
+                    if centre_distance(a, b, d) < MULTIPOLE_MIN_DISTANCE {
+                        continue;
+                    }
+                    let e = element_pair(a, b, d);
+                    let q = integrate(a, b, d, 4);
+                    let rel = (e - q).abs() / q.abs();
+                    assert!(rel < bound, "{a:?} {b:?} {d:?}: {e} against {q} ({rel:e})");
+                    // and symmetric exactly
+                    assert_eq!(e, element_pair(b, a, [-d[0], -d[1], -d[2]]));
+                }
             }
         }
     }
