@@ -236,8 +236,13 @@ impl Cached {
     }
 }
 
-/// Cache key: the geometry and, for a circulant inverse, `1/chi`'s bits.
-type CacheKey = (KernelKey, Option<u64>);
+/// Cache key: the cuboid kernel's geometry and, for a circulant inverse, `1/chi`'s bits; or
+/// the cell lattice of a charge kernel ([`ChargeConvolution`], in units of the cell).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum CacheKey {
+    Cuboid(KernelKey, Option<u64>),
+    Charge([usize; 3]),
+}
 
 static KERNEL_CACHE: std::sync::Mutex<Vec<(CacheKey, Cached)>> = std::sync::Mutex::new(Vec::new());
 
@@ -287,10 +292,10 @@ impl LatticeConvolution {
         let p = [2 * nx, 2 * ny, 2 * nz];
         let fft = Fft3::new(p);
         let key: KernelKey = (lat.dims, lat.spacing.map(f64::to_bits), half.map(f64::to_bits));
-        if let Some(Cached::Kernel(kernel)) = cache_get(&(key, None)) {
+        if let Some(Cached::Kernel(kernel)) = cache_get(&CacheKey::Cuboid(key, None)) {
             let circ = match inv_chi {
                 None => Some(None),
-                Some(k) => match cache_get(&(key, Some(k.to_bits()))) {
+                Some(k) => match cache_get(&CacheKey::Cuboid(key, Some(k.to_bits()))) {
                     Some(Cached::Circulant(inv)) => Some(Some(CirculantInverse { dims: lat.dims, fft: Fft3::new(lat.dims), inv })),
                     _ => None,
                 },
@@ -336,9 +341,9 @@ impl LatticeConvolution {
             })
             .collect();
         let kernel = Arc::new(kernel);
-        cache_put((key, None), Cached::Kernel(kernel.clone()));
+        cache_put(CacheKey::Cuboid(key, None), Cached::Kernel(kernel.clone()));
         if let (Some(k), Some(c)) = (inv_chi, &circulant) {
-            cache_put((key, Some(k.to_bits())), Cached::Circulant(c.inv.clone()));
+            cache_put(CacheKey::Cuboid(key, Some(k.to_bits())), Cached::Circulant(c.inv.clone()));
         }
         (LatticeConvolution { dims: lat.dims, fft, kernel }, circulant)
     }
@@ -384,6 +389,131 @@ impl LatticeConvolution {
                 *hv = [outs[0][g], outs[1][g], outs[2][g]];
             }),
         }
+    }
+}
+
+/// The Coulomb product `u_a = sum_b G_ab q_b` of the potential form
+/// ([`crate::potential`]) over a lattice of `nx x ny x nz` unit cells: its elements are the
+/// cells and the faces of the three orientations, four lattices in all (a face normal to d has
+/// `n_d + 1` positions along d), and G between a kind `t` at `x` and a kind `s` at `y` depends on
+/// `y - x` only, so the product is 16 discrete convolutions, done as one: four element grids
+/// transformed, a 4 x 4 matrix per frequency, four transformed back. All four grids are zero
+/// padded to `2 (n_d + 1)`, so the offsets `-n_d..=n_d` of every pair of kinds fit without
+/// wrapping. The kernel table (10 spectra: `G_ts(e) = G_st(-e)`, so the spectrum of (t, s) is the
+/// complex conjugate of (s, t)'s) depends on the lattice's cell counts only (G is in units of
+/// the cell) and is kept in the kernel cache as the cuboid kernel's is.
+pub struct ChargeConvolution {
+    dims: [usize; 3],
+    fft: Fft3,
+    /// Spectra of the pairs `t <= s` in [`charge_pair`]'s order, pre-scaled by `1 / (px py pz)`.
+    kernel: KernelSpectra,
+}
+
+/// Index of the kernel spectrum of kinds `t <= s` (kinds 0..4, [`crate::kernels::charge::Element::ALL`]).
+#[inline]
+fn charge_pair(t: usize, s: usize) -> usize {
+    debug_assert!(t <= s && s < 4);
+    // rows 0: 0..4 (4), 1: 1..4 (3), 2: 2..4 (2), 3: 3 (1)
+    [0, 4, 7, 9][t] + s - t
+}
+
+impl ChargeConvolution {
+    pub fn new(dims: [usize; 3]) -> Self {
+        use crate::kernels::charge::{element_pair, Element};
+        let p = dims.map(|n| 2 * (n + 1));
+        let fft = Fft3::new(p);
+        if let Some(Cached::Kernel(kernel)) = cache_get(&CacheKey::Charge(dims)) {
+            return ChargeConvolution { dims, fft, kernel };
+        }
+        let total = p[0] * p[1] * p[2];
+        // offset e in [-n, n] at e mod p; index n + 1 never occurs
+        let signed = |i: usize, n: usize, pd: usize| -> Option<i64> {
+            if i <= n {
+                Some(i as i64)
+            } else if i >= pd - n {
+                Some(i as i64 - pd as i64)
+            } else {
+                None
+            }
+        };
+        // the table of the convolution u_t(x) = sum_y K_ts(x - y) q_s(y): K_ts(e) =
+        // G(t at x, s at y = x - e) = G_st(e) (source s taken as the target at the origin)
+        let tables: Vec<[f64; 10]> = (0..total)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|idx| {
+                let (ix, iy, iz) = (idx % p[0], (idx / p[0]) % p[1], idx / (p[0] * p[1]));
+                let mut out = [0.0; 10];
+                if let (Some(ex), Some(ey), Some(ez)) = (signed(ix, dims[0], p[0]), signed(iy, dims[1], p[1]), signed(iz, dims[2], p[2])) {
+                    for t in 0..4 {
+                        for s in t..4 {
+                            out[charge_pair(t, s)] = element_pair(Element::ALL[s], Element::ALL[t], [ex, ey, ez]);
+                        }
+                    }
+                }
+                out
+            })
+            .collect();
+        let scale = 1.0 / total as f64;
+        let kernel: Vec<Vec<Complex64>> = (0..10)
+            .map(|c| {
+                let mut real: Vec<f64> = tables.iter().map(|t| t[c] * scale).collect();
+                let mut spec = vec![Complex64::new(0.0, 0.0); fft.spectrum_len()];
+                fft.forward(&mut real, &mut spec, [p[1], p[2]]);
+                spec
+            })
+            .collect();
+        let kernel = Arc::new(kernel);
+        cache_put(CacheKey::Charge(dims), Cached::Kernel(kernel.clone()));
+        ChargeConvolution { dims, fft, kernel }
+    }
+
+    /// `u = G q` for elements of kinds and lattice positions `elements` (kind 0 a cell, 1 + d a
+    /// face normal to d; positions within the kind's lattice), each at most once.
+    pub fn apply(&self, elements: &[(usize, [i64; 3])], q: &[f64], u: &mut [f64]) {
+        let p = self.fft.p;
+        let total = p[0] * p[1] * p[2];
+        let slen = self.fft.spectrum_len();
+        let live = [self.dims[1] + 1, self.dims[2] + 1];
+        let at = |pos: [i64; 3]| pos[0] as usize + p[0] * (pos[1] as usize + p[1] * pos[2] as usize);
+        let mut spec: Vec<Vec<Complex64>> = (0..4)
+            .into_par_iter()
+            .map(|kind| {
+                let mut real = vec![0.0f64; total];
+                for (&(k, pos), &v) in elements.iter().zip(q) {
+                    if k == kind {
+                        real[at(pos)] = v;
+                    }
+                }
+                let mut s = vec![Complex64::new(0.0, 0.0); slen];
+                self.fft.forward(&mut real, &mut s, live);
+                s
+            })
+            .collect();
+        let k = &self.kernel;
+        {
+            let [s0, s1, s2, s3] = &mut spec[..] else { unreachable!() };
+            s0.par_iter_mut().zip(s1.par_iter_mut()).zip(s2.par_iter_mut()).zip(s3.par_iter_mut()).enumerate().for_each(|(f, (((a, b), c), d))| {
+                let x = [*a, *b, *c, *d];
+                let mut y = [Complex64::new(0.0, 0.0); 4];
+                for t in 0..4 {
+                    for s in 0..4 {
+                        let kts = if t <= s { k[charge_pair(t, s)][f] } else { k[charge_pair(s, t)][f].conj() };
+                        y[t] += kts * x[s];
+                    }
+                }
+                (*a, *b, *c, *d) = (y[0], y[1], y[2], y[3]);
+            });
+        }
+        let reals: Vec<Vec<f64>> = spec
+            .par_iter_mut()
+            .map(|s| {
+                let mut real = vec![0.0f64; total];
+                self.fft.inverse(s, &mut real, live);
+                real
+            })
+            .collect();
+        u.par_iter_mut().zip(elements.par_iter()).for_each(|(o, &(k, pos))| *o = reals[k][at(pos)]);
     }
 }
 

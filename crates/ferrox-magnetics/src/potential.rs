@@ -1,7 +1,7 @@
 //! The reduced scalar-potential form of the magnetization problem for a body of cubic cells on
 //! a lattice (docs/benchmarks.md, "Other unknowns on the same lattice"; the numpy study is
-//! `benchmarks/magnetic_faces.py`). Dense for now: the product by FFT over the four element
-//! lattices is the next step (its plan is in the same section).
+//! `benchmarks/magnetic_faces.py`). The product by G is dense for small bodies and an FFT
+//! convolution over the four element lattices ([`crate::fft::ChargeConvolution`]) otherwise.
 //!
 //! The unknown is the potential psi of the body's own charges, one value on each cell and on
 //! each face of the body's surface (their means). The magnetization is carried by its flux
@@ -23,6 +23,7 @@
 //! is why its iteration count grows like log n at chi = 1000 where the cell-constant form's
 //! grows like n. The cell's M reported is the mean of its two faces' fluxes per direction.
 
+use crate::fft::ChargeConvolution;
 use crate::kernels::charge::{element_pair, Element};
 use ferrox_core::krylov::{gmres, GmresOptions, KrylovReport, LinearOperator, NoPreconditioner};
 use ferrox_core::vec3::Vec3;
@@ -32,6 +33,26 @@ use rayon::prelude::*;
 /// The most elements (cells plus surface faces) the dense form takes: its matrix of G is
 /// elements^2 doubles (6000: 288 MB).
 pub const MAX_DENSE_ELEMENTS: usize = 6000;
+
+/// [`ChargeProduct::Auto`] multiplies densely up to this many elements, by FFT above.
+pub const AUTO_DENSE_ELEMENTS: usize = 1000;
+
+/// How the form multiplies by G.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChargeProduct {
+    /// Dense up to [`AUTO_DENSE_ELEMENTS`], FFT above.
+    Auto,
+    /// G stored (at most [`MAX_DENSE_ELEMENTS`] elements).
+    Dense,
+    /// The FFT convolution over the lattice ([`ChargeConvolution`]).
+    Fft,
+}
+
+enum Product {
+    /// G row by row, elements^2 values.
+    Dense(Vec<f64>),
+    Fft(ChargeConvolution),
+}
 
 /// G between unit elements of each pair of kinds at every integer offset in [-reach, reach]^3.
 pub struct ChargeKernel {
@@ -96,13 +117,18 @@ pub struct PotentialForm {
     fluxes: Vec<Flux>,
     /// Per cell and axis, the fluxes through its low and high face.
     cell_faces: Vec<[[usize; 2]; 3]>,
-    g: Vec<f64>,
+    product: Product,
 }
 
 impl PotentialForm {
     /// The body of the cells `mask[i + nx (j + ny k)]` of an `nx x ny x nz` lattice of cubes of
     /// side `h` [m] whose lowest corner is at `origin` [m], susceptibility `chi` (> 0).
     pub fn new(dims: [usize; 3], mask: &[bool], h: f64, origin: Vec3, chi: f64) -> Result<PotentialForm> {
+        Self::with_product(dims, mask, h, origin, chi, ChargeProduct::Auto)
+    }
+
+    /// [`Self::new`] with the product by G chosen.
+    pub fn with_product(dims: [usize; 3], mask: &[bool], h: f64, origin: Vec3, chi: f64, product: ChargeProduct) -> Result<PotentialForm> {
         let [nx, ny, nz] = dims;
         if mask.len() != nx * ny * nz {
             return Err(FerroxError::invalid("mask", format!("{} entries", mask.len()), format!("nx * ny * nz = {} entries", nx * ny * nz)));
@@ -181,20 +207,31 @@ impl PotentialForm {
             }
         }
         let ne = elements.len();
-        if ne > MAX_DENSE_ELEMENTS {
-            return Err(FerroxError::invalid("mask", format!("{} cells and {} surface faces", cells.len(), ne - cells.len()), format!("at most {MAX_DENSE_ELEMENTS} elements for the dense potential form")));
-        }
-        let reach = dims.iter().max().copied().unwrap_or(1) + 1;
-        let kern = ChargeKernel::new(reach);
-        let g: Vec<f64> = (0..ne * ne)
-            .into_par_iter()
-            .with_min_len(4096)
-            .map(|q| {
-                let ((ta, pa), (tb, pb)) = (elements[q / ne], elements[q % ne]);
-                kern.get(ta, tb, [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]])
-            })
-            .collect();
-        Ok(PotentialForm { dims, cells, h, origin, chi, elements, fluxes, cell_faces, g })
+        let dense = match product {
+            ChargeProduct::Auto => ne <= AUTO_DENSE_ELEMENTS,
+            ChargeProduct::Dense => true,
+            ChargeProduct::Fft => false,
+        };
+        let product = if dense {
+            if ne > MAX_DENSE_ELEMENTS {
+                return Err(FerroxError::invalid("mask", format!("{} cells and {} surface faces", cells.len(), ne - cells.len()), format!("at most {MAX_DENSE_ELEMENTS} elements for the dense product (the FFT product takes any)")));
+            }
+            let reach = dims.iter().max().copied().unwrap_or(1) + 1;
+            let kern = ChargeKernel::new(reach);
+            Product::Dense(
+                (0..ne * ne)
+                    .into_par_iter()
+                    .with_min_len(4096)
+                    .map(|q| {
+                        let ((ta, pa), (tb, pb)) = (elements[q / ne], elements[q % ne]);
+                        kern.get(ta, tb, [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]])
+                    })
+                    .collect(),
+            )
+        } else {
+            Product::Fft(ChargeConvolution::new(dims))
+        };
+        Ok(PotentialForm { dims, cells, h, origin, chi, elements, fluxes, cell_faces, product })
     }
 
     /// The lattice's dimensions.
@@ -231,11 +268,20 @@ impl PotentialForm {
         q
     }
 
-    fn apply_g(&self, q: &[f64], out: &mut [f64]) {
+    /// `out = G q` (unit cells).
+    pub fn apply_g(&self, q: &[f64], out: &mut [f64]) {
         let ne = self.elements.len();
-        out.par_iter_mut().enumerate().with_min_len(64).for_each(|(i, o)| {
-            *o = self.g[i * ne..(i + 1) * ne].iter().zip(q).map(|(g, q)| g * q).sum();
-        });
+        match &self.product {
+            Product::Dense(g) => out.par_iter_mut().enumerate().with_min_len(64).for_each(|(i, o)| {
+                *o = g[i * ne..(i + 1) * ne].iter().zip(q).map(|(g, q)| g * q).sum();
+            }),
+            Product::Fft(c) => c.apply(&self.elements, q, out),
+        }
+    }
+
+    /// Whether the product by G is the FFT convolution.
+    pub fn is_fft(&self) -> bool {
+        matches!(self.product, Product::Fft(_))
     }
 
     /// The magnetization [A/m] of each cell for the applied field's normal components `h0`
@@ -307,6 +353,43 @@ mod tests {
                 let md: f64 = m.iter().map(|v| v[d]).sum::<f64>() / m.len() as f64;
                 // (zero to the solve's tolerance, 1e-8 of the residual)
                 assert!(md.abs() < 1e-7 * mean, "n {n}: mean M_{d} {md}");
+            }
+        }
+    }
+
+    #[test]
+    fn fft_product_equals_the_dense_one() {
+        // a random body with holes and a ragged surface on a 7 x 5 x 6 lattice: the FFT
+        // convolution against the stored G on a pseudo-random vector, to rounding (1e-12 of
+        // the largest entry; both use the same kernel values)
+        let dims = [7usize, 5, 6];
+        let mut state = 12345u64;
+        let mut rnd = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mask: Vec<bool> = (0..dims.iter().product()).map(|_| rnd() < 0.6).collect();
+        let dense = PotentialForm::with_product(dims, &mask, 1e-3, [0.0; 3], 50.0, ChargeProduct::Dense).unwrap();
+        let fft = PotentialForm::with_product(dims, &mask, 1e-3, [0.0; 3], 50.0, ChargeProduct::Fft).unwrap();
+        assert!(fft.is_fft() && !dense.is_fft());
+        let ne = dense.unknowns();
+        let q: Vec<f64> = (0..ne).map(|_| rnd() - 0.5).collect();
+        let (mut a, mut b) = (vec![0.0; ne], vec![0.0; ne]);
+        dense.apply_g(&q, &mut a);
+        fft.apply_g(&q, &mut b);
+        let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let worst = a.iter().zip(&b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(worst < 1e-12 * scale, "{worst:e} of {scale:e}");
+        // and the solve: same iterations, same magnetization
+        let h0: Vec<f64> = dense.faces().iter().map(|&(c, axis)| if axis == 2 { 1.0 + 100.0 * c[0] } else { 0.0 }).collect();
+        let opts = GmresOptions { tolerance: 1e-10, restart: 100, max_iterations: 500 };
+        let (ma, ra) = dense.solve(&h0, &opts).unwrap();
+        let (mb, rb) = fft.solve(&h0, &opts).unwrap();
+        assert!(ra.iterations.abs_diff(rb.iterations) <= 1, "{} / {}", ra.iterations, rb.iterations);
+        let mmax = ma.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (x, y) in ma.iter().zip(&mb) {
+            for d in 0..3 {
+                assert!((x[d] - y[d]).abs() < 1e-8 * mmax, "{x:?} {y:?}");
             }
         }
     }

@@ -22,7 +22,8 @@
 //! Accuracy (tests): the mean inverse distance of two points in a unit cube (1.8823126) to 5e-5,
 //! a unit square's self integral and a cube's self-demagnetization from its two face charges
 //! (1/3) to 1e-4, the far rule within 1e-6 of the near rule where they meet; symmetric,
-//! G_ab(d) = G_ba(-d), exactly for a cell and a face and to 1e-6 for two faces. From 8 cells
+//! G_ab(d) = G_ba(-d), by construction for elements of two kinds and to rounding for two of
+//! one kind (the rule's points are mirror symmetric). From 8 cells
 //! apart the pairs are the moment expansion of the mean inverse distance to fourth order
 //! ([`multipole`], 2e-7 of the quadrature there), exactly symmetric.
 
@@ -154,8 +155,13 @@ pub fn element_pair(target: Element, source: Element, offset: [i64; 3]) -> f64 {
     // a cell and a face: integrated over the face, of the cell's potential (continuously
     // differentiable; a face's potential has logarithmic terms at its edges, which a cell's
     // points resolve worse: 2e-4 apart at a face on the cell's boundary), so G stays
-    // symmetric by construction
-    if let (Element::Cell, Element::Face(_)) = (target, source) {
+    // symmetric by construction; likewise two faces of different orientations are integrated
+    // over the one of higher axis (either is as accurate: 4e-7 apart at offset 3)
+    let kind = |e: Element| match e {
+        Element::Cell => 0,
+        Element::Face(d) => 1 + d,
+    };
+    if kind(target) < kind(source) {
         return element_pair(source, target, [-offset[0], -offset[1], -offset[2]]);
     }
     if centre_distance(target, source, offset) >= MULTIPOLE_MIN_DISTANCE {
@@ -346,9 +352,9 @@ mod tests {
                 for d in offs {
                     let g1 = element_pair(a, b, d);
                     let g2 = element_pair(b, a, [-d[0], -d[1], -d[2]]);
-                    // (a cell and a face: one integral, exactly; two faces: the quadrature on
-                    // either, 4e-7 apart at most here, at offset 3 where the far rule starts)
-                    assert!((g1 - g2).abs() < 1e-6 * g1.abs(), "{a:?} {b:?} {d:?}: {g1} {g2}");
+                    // (two kinds: one integral, exactly; one kind: the same points mirrored,
+                    // to rounding: the closed forms' corner sums cancel, 2.3e-14 seen)
+                    assert!((g1 - g2).abs() < 1e-12 * g1.abs(), "{a:?} {b:?} {d:?}: {g1} {g2}");
                 }
             }
         }
