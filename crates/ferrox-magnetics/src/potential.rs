@@ -23,8 +23,10 @@
 //! is why its iteration count grows like log n at chi = 1000 where the cell-constant form's
 //! grows like n. The cell's M reported is the mean of its two faces' fluxes per direction.
 
+use crate::elements::Shape;
 use crate::fft::ChargeConvolution;
 use crate::kernels::charge::{element_pair, Element};
+use crate::system::{InteractionSolver, MagneticSystem, SolveOptions, Solved};
 use ferrox_core::krylov::{gmres, GmresOptions, KrylovReport, LinearOperator, NoPreconditioner};
 use ferrox_core::vec3::Vec3;
 use ferrox_core::{FerroxError, Result};
@@ -323,6 +325,74 @@ impl LinearOperator for PotentialForm {
     }
 }
 
+/// `Method::Potential` of [`MagneticSystem`]: the system's one magnetizable body, cubic cells
+/// on a lattice with one susceptibility, solved in its potential form (the applied field at
+/// the faces from the system's sources), each element's M the mean of its cell's face fluxes.
+/// The report's residual is the potential equations' (GMRES, no preconditioner, to
+/// `opts.gmres`).
+pub struct PotentialSolver;
+
+impl PotentialSolver {
+    /// The body's form, or why the system has none.
+    pub fn form(sys: &MagneticSystem) -> Result<(PotentialForm, Vec<usize>)> {
+        let el = &sys.elements;
+        let refuse = |why: &str| Err(FerroxError::invalid("method", "'potential'", format!("a system of one magnetizable body of cubic cells on a lattice with one chi > 0 (a SoftBlock of cubes, or an ElementSet of identical cubes at lattice positions): {why}")));
+        if el.bodies.len() != 1 {
+            return refuse(&format!("this system has {} bodies", el.bodies.len()));
+        }
+        let body = &el.bodies[0];
+        let Some(lat) = body.lattice else {
+            return refuse("the body is not on a lattice");
+        };
+        let h = lat.spacing[0];
+        if lat.spacing.iter().any(|s| (s - h).abs() > 1e-12 * h) {
+            return refuse(&format!("the cells are {:?} m, not cubes", lat.spacing));
+        }
+        let (n, chi) = (body.end - body.start, el.chi[body.start]);
+        if (body.start..body.end).any(|e| el.shape[e] != Shape::Cuboid || el.half[e].iter().any(|v| (2.0 * v - h).abs() > 1e-9 * h)) {
+            return refuse("some element does not fill its lattice cell");
+        }
+        if let Some(e) = (body.start..body.end).find(|&e| el.chi[e] != chi) {
+            return refuse(&format!("chi {} at element {} differs from chi {chi} at element {}", el.chi[e], e - body.start, 0));
+        }
+        if !(chi > 0.0) {
+            return refuse(&format!("chi is {chi}"));
+        }
+        let total = lat.dims[0] * lat.dims[1] * lat.dims[2];
+        let flat: Vec<usize> = match &body.lattice_index {
+            Some(idx) => idx.clone(),
+            None => (0..n).collect(),
+        };
+        let mut mask = vec![false; total];
+        flat.iter().for_each(|&f| mask[f] = true);
+        // the form's cells are the set ones in increasing flat index: element e's is the rank
+        // of its flat index among them
+        let mut rank = vec![usize::MAX; total];
+        let mut r = 0;
+        for (f, &m) in mask.iter().enumerate() {
+            if m {
+                rank[f] = r;
+                r += 1;
+            }
+        }
+        let corner = std::array::from_fn(|d| lat.origin[d] - 0.5 * h);
+        let form = PotentialForm::new(lat.dims, &mask, h, corner, chi)?;
+        Ok((form, flat.iter().map(|&f| rank[f]).collect()))
+    }
+}
+
+impl InteractionSolver for PotentialSolver {
+    fn solve(&self, sys: &MagneticSystem, _b: &[f64], opts: &SolveOptions) -> Result<Solved> {
+        let t0 = std::time::Instant::now();
+        let (form, cell_of) = Self::form(sys)?;
+        let h0: Vec<f64> = form.faces().par_iter().map(|&(c, axis)| sys.source_h(c)[axis]).collect();
+        let assembly_seconds = t0.elapsed().as_secs_f64();
+        let (m, rep) = form.solve(&h0, &opts.gmres)?;
+        let x = cell_of.iter().flat_map(|&c| m[c]).collect();
+        Ok(Solved { x, iterations: rep.iterations, relative_residual: rep.relative_residual, assembly_seconds, krylov: "gmres" })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -391,6 +461,58 @@ mod tests {
             for d in 0..3 {
                 assert!((x[d] - y[d]).abs() < 1e-8 * mmax, "{x:?} {y:?}");
             }
+        }
+    }
+
+    #[test]
+    fn the_system_method_solves_a_block_and_refuses_what_it_cannot() {
+        use crate::sources::{CuboidMagnet, Source};
+        use crate::system::{Method, SolveOptions};
+        // the soft-iron cube of the study: a 10 mm cube magnet of 1 T at the origin, the iron
+        // 10 mm cube of 4^3 cells at chi 999 5 mm above it; the form built by hand with the
+        // magnet's field at its faces gives the study's 112.693 kA/m (test_potential_form.py),
+        // and the system's method must give the same cells' M in the block's element order
+        let magnet = Source::Cuboid(CuboidMagnet::new([0.0; 3], [0.01; 3], [0.0, 0.0, 1.0], None).unwrap());
+        let mut sys = MagneticSystem { sources: vec![magnet], ..Default::default() };
+        sys.elements.add_block("iron", [0.0, 0.0, 0.015], [0.01; 3], &[999.0], [4, 4, 4]).unwrap();
+        let opts = SolveOptions { method: Method::Potential, ..Default::default() };
+        let sol = sys.solve(&opts).unwrap();
+        let mean: f64 = sol.m.iter().map(|v| v[2]).sum::<f64>() / 64.0;
+        assert!((mean / 1e3 - 112.693).abs() < 0.005, "{mean}");
+        assert!(sol.report.relative_residual <= 1e-10 && sol.report.iterations <= 20, "{:?}", sol.report);
+        let form = PotentialForm::new([4, 4, 4], &[true; 64], 2.5e-3, [-0.005, -0.005, 0.010], 999.0).unwrap();
+        let h0: Vec<f64> = form.faces().iter().map(|&(c, a)| sys.source_h(c)[a]).collect();
+        let (m, _) = form.solve(&h0, &opts.gmres).unwrap();
+        for (a, b) in sol.m.iter().zip(&m) {
+            for d in 0..3 {
+                assert!((a[d] - b[d]).abs() <= 1e-9 * mean, "{a:?} {b:?}");
+            }
+        }
+        // the same cells as a set in another order: each element keeps its cell's M
+        let el = &sys.elements;
+        let order: Vec<usize> = (0..64).map(|i| (i * 37) % 64).collect();
+        let centers: Vec<Vec3> = order.iter().map(|&i| el.centers[i]).collect();
+        let sizes = vec![[2.5e-3; 3]; 64];
+        let mut set = MagneticSystem { sources: sys.sources.clone(), ..Default::default() };
+        set.elements.add_set("iron", &centers, &sizes, &[999.0; 64], Shape::Cuboid).unwrap();
+        let s2 = set.solve(&opts).unwrap();
+        for (k, &i) in order.iter().enumerate() {
+            for d in 0..3 {
+                assert!((s2.m[k][d] - sol.m[i][d]).abs() <= 1e-9 * mean);
+            }
+        }
+        // refused, with the method named: two bodies; cells that are not cubes; chi varying
+        let mut two = MagneticSystem { sources: sys.sources.clone(), ..Default::default() };
+        two.elements.add_block("a", [0.0, 0.0, 0.015], [0.01; 3], &[999.0], [2, 2, 2]).unwrap();
+        two.elements.add_block("b", [0.0, 0.0, 0.030], [0.01; 3], &[999.0], [2, 2, 2]).unwrap();
+        let mut flat = MagneticSystem { sources: sys.sources.clone(), ..Default::default() };
+        flat.elements.add_block("a", [0.0, 0.0, 0.015], [0.01, 0.01, 0.005], &[999.0], [2, 2, 2]).unwrap();
+        let mut mixed = MagneticSystem { sources: sys.sources.clone(), ..Default::default() };
+        let chis: Vec<f64> = (0..8).map(|i| 10.0 + i as f64).collect();
+        mixed.elements.add_block("a", [0.0, 0.0, 0.015], [0.01; 3], &chis, [2, 2, 2]).unwrap();
+        for (s, why) in [(&two, "2 bodies"), (&flat, "not cubes"), (&mixed, "differs")] {
+            let e = s.solve(&opts).err().expect("refused").to_string();
+            assert!(e.contains("method") && e.contains(why), "{e}");
         }
     }
 

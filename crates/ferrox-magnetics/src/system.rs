@@ -32,6 +32,10 @@ pub enum Method {
     /// FFT ([`crate::pfft`]) within each off-lattice body of identical cuboids, dense blocks
     /// for every other pair of bodies; same preconditioner.
     Fft,
+    /// One body of cubic lattice cells with one chi in its scalar-potential form
+    /// ([`crate::potential`]): unknowns the potential at cells and surface faces, M from the
+    /// face fluxes, GMRES with no preconditioner, iterations growing like log n at high chi.
+    Potential,
 }
 
 /// Above this many unknowns `Auto` switches from LU (O(n^3)) to GMRES (O(n^2) per iteration).
@@ -617,6 +621,7 @@ pub fn strategy(method: Method) -> &'static dyn InteractionSolver {
         Method::DenseGmres => &DenseGmresSolver,
         Method::Dense => &DenseGmresSolver,
         Method::Fft | Method::Auto => &FftGmresSolver,
+        Method::Potential => &crate::potential::PotentialSolver,
     }
 }
 

@@ -95,10 +95,10 @@ fn cuboid_third_derivatives<'py>(py: Python<'py>, points: PyReadonlyArray2<f64>,
     Ok(out_cols(py, out))
 }
 
-/// The reduced scalar-potential form of one body of cubic cells on a lattice, dense (the Rust
-/// docs of `ferrox_magnetics::potential`; docs/benchmarks.md): built from a boolean `mask`
+/// The reduced scalar-potential form of one body of cubic cells on a lattice (the Rust docs
+/// of `ferrox_magnetics::potential`; docs/benchmarks.md): built from a boolean `mask`
 /// (nx, ny, nz) of the body's cells, the cell size `h` [m], the lattice's lowest corner
-/// `origin` [m] and the susceptibility `chi`. `faces()` gives the centres [m] and normal axes
+/// `origin` [m], the susceptibility `chi` and the `product` by G ("auto", "dense", "fft"). `faces()` gives the centres [m] and normal axes
 /// of the faces whose applied field H [A/m] along the normal `solve` takes; `solve` returns
 /// each cell's magnetization M [A/m] (the order of `cells()`), the GMRES iterations and the
 /// relative residual.
@@ -110,7 +110,14 @@ struct PotentialForm {
 #[pymethods]
 impl PotentialForm {
     #[new]
-    fn new(py: Python<'_>, mask: PyReadonlyArray3<bool>, h: f64, origin: PyReadonlyArray1<f64>, chi: f64) -> PyResult<Self> {
+    #[pyo3(signature = (mask, h, origin, chi, product="auto"))]
+    fn new(py: Python<'_>, mask: PyReadonlyArray3<bool>, h: f64, origin: PyReadonlyArray1<f64>, chi: f64, product: &str) -> PyResult<Self> {
+        let product = match product {
+            "auto" => mag::potential::ChargeProduct::Auto,
+            "dense" => mag::potential::ChargeProduct::Dense,
+            "fft" => mag::potential::ChargeProduct::Fft,
+            other => return Err(PyValueError::new_err(format!("invalid product = {other:?}: allowed 'auto', 'dense', 'fft'"))),
+        };
         let v = mask.as_array();
         let (nx, ny, nz) = v.dim();
         let mut flat = vec![false; nx * ny * nz];
@@ -118,7 +125,7 @@ impl PotentialForm {
             flat[i + nx * (j + ny * k)] = b;
         }
         let o = vec3("origin", &origin)?;
-        let inner = py.allow_threads(|| mag::potential::PotentialForm::new([nx, ny, nz], &flat, h, o, chi)).map_err(to_py)?;
+        let inner = py.allow_threads(|| mag::potential::PotentialForm::with_product([nx, ny, nz], &flat, h, o, chi, product)).map_err(to_py)?;
         Ok(PotentialForm { inner })
     }
 
@@ -231,7 +238,8 @@ fn parse_method(method: &str) -> PyResult<mag::Method> {
         "dense-lu" | "lu" => mag::Method::DenseLu,
         "dense-gmres" | "gmres" => mag::Method::DenseGmres,
         "fft" => mag::Method::Fft,
-        other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense', 'dense-lu', 'dense-gmres', 'fft', 'grouped'"))),
+        "potential" => mag::Method::Potential,
+        other => return Err(PyValueError::new_err(format!("invalid method = {other:?}: allowed 'auto', 'dense', 'dense-lu', 'dense-gmres', 'fft', 'potential', 'grouped'"))),
     })
 }
 
