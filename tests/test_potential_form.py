@@ -1,12 +1,14 @@
-"""The reduced scalar-potential form of a lattice body (`ferrox._core.PotentialForm`, dense;
-docs/benchmarks.md "Other unknowns on the same lattice"), cross-checked against:
+"""The reduced scalar-potential form of a lattice body (`ferrox._core.PotentialForm`, and the
+system's `method="potential"`; docs/benchmarks.md "Other unknowns on the same lattice"),
+cross-checked against:
 
 - the numpy study of the same form (`benchmarks/magnetic_faces.py --soft-iron`, its own
   kernels and scipy's GMRES): the soft-iron cube's mean M_z at n = 4, chi 999;
 - the cell-constant solver (`method="fft"`): the two discretizations converge to one moment
   from opposite sides, so their gap must shrink with the lattice;
 - the iteration count the form is for: at most 15 GMRES iterations at n = 4, chi 999, with
-  no preconditioner (the study's 14).
+  no preconditioner (the study's 14), and no growth from 8^3 to 16^3 cells or from chi 999
+  to 99999.
 """
 
 import numpy as np
@@ -60,3 +62,45 @@ def test_bad_input_names_the_field():
     form = core.PotentialForm(np.ones((2, 2, 2), bool), 1e-3, np.zeros(3), 10.0)
     with pytest.raises(ValueError, match="h0"):
         form.solve(np.zeros(3))
+
+
+def test_system_method_potential_by_fft_matches_the_study_at_ten_cells():
+    # method="potential" on the SoftBlock: 10^3 cells and 600 surface faces, so the product
+    # by G is the FFT convolution (above AUTO_DENSE_ELEMENTS = 1000); the study's dense numpy
+    # form gives 111.908 kA/m in 19 iterations at n = 10 (docs/benchmarks.md), the tolerance
+    # as at n = 4 (the kernels' quadratures differ by up to 2e-4 on a cell-face pair)
+    iron = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01,) * 3, chi=999.0, cells=(10, 10, 10))
+    sol = fx.MagneticSystem([fx.CuboidMagnet(**MAGNET)], [iron]).solve(method="potential", tolerance=1e-8)
+    assert sol.report["method"] == "Potential"
+    assert abs(sol.magnetization()[:, 2].mean() / 1e3 - 111.908) < 0.005
+    # the count the form is for: the study's 19, with no preconditioner (the cell-constant
+    # solver's CG with the circulant needs 36 here)
+    assert sol.report["iterations"] <= 20
+    assert sol.report["relative_residual"] < 1e-8
+
+
+def test_system_method_potential_iterations_do_not_grow_with_the_lattice_or_chi():
+    # the cube in a uniform field: GMRES without preconditioner to 1e-8 took 18-20 iterations
+    # from 8^3 to 30^3 cells at chi 999 and 99999 (docs/benchmarks.md); here 8^3 and 16^3 at
+    # chi 999 and 99999, at most 21 each, and the moment M_z / H0 rising with n toward the
+    # continuum cube's (3.594 / 3.609 at 8 cells, chi 999 / 99999: the study's table)
+    counts, means = {}, {}
+    for chi in (999.0, 99999.0):
+        for n in (8, 16):
+            iron = fx.SoftBlock(center=(0, 0, 0), size=(0.01,) * 3, chi=chi, cells=(n, n, n))
+            sol = fx.MagneticSystem([], [iron], applied_H=(0, 0, 1.0)).solve(method="potential", tolerance=1e-8)
+            counts[chi, n] = sol.report["iterations"]
+            means[chi, n] = sol.magnetization()[:, 2].mean()
+    assert max(counts.values()) <= 21, counts
+    assert abs(means[999.0, 8] - 3.5941) < 2e-4 and abs(means[99999.0, 8] - 3.6088) < 2e-4, means
+    assert means[999.0, 16] > means[999.0, 8] and means[99999.0, 16] > means[99999.0, 8]
+
+
+def test_system_method_potential_refuses_what_it_cannot_solve():
+    a = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01,) * 3, chi=999.0, cells=(2, 2, 2))
+    b = fx.SoftBlock(center=(0, 0, 0.030), size=(0.01,) * 3, chi=999.0, cells=(2, 2, 2))
+    with pytest.raises(ValueError, match="method.*2 bodies"):
+        fx.MagneticSystem([fx.CuboidMagnet(**MAGNET)], [a, b]).solve(method="potential")
+    flat = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01, 0.01, 0.005), chi=999.0, cells=(2, 2, 2))
+    with pytest.raises(ValueError, match="method.*not cubes"):
+        fx.MagneticSystem([fx.CuboidMagnet(**MAGNET)], [flat]).solve(method="potential")

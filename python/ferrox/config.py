@@ -130,7 +130,7 @@ class PlaneSpec(_Strict):
 
 
 class SolverSpec(_Strict):
-    method: Literal["auto", "dense", "dense-lu", "dense-gmres", "fft"] = "auto"
+    method: Literal["auto", "dense", "dense-lu", "dense-gmres", "fft", "potential"] = "auto"
     tolerance: float = Field(1e-10, gt=0, lt=1)
     restart: int = Field(40, ge=1, description="GMRES restart length (40 measured fastest on the soft-iron cases)")
     max_iterations: int = Field(3000, ge=1)

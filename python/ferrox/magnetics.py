@@ -335,7 +335,12 @@ class MagneticSystem:
         GMRES above), "dense-lu", "dense-gmres", "fft" (matrix-free GMRES: FFT convolution
         inside each SoftBlock, a precorrected FFT inside each ElementSet of at least 512
         identical cuboids with accuracy ``pfft`` (a PrecorrectedFFT), dense blocks between
-        bodies). The iterative solvers stop at relative residual ``tolerance``. ``krylov``
+        bodies), "potential" (one magnetizable body of cubic lattice cells with one chi, a
+        SoftBlock of cubes or an ElementSet of identical cubes at lattice positions, solved for
+        its scalar potential at the cells and surface faces by GMRES without preconditioner:
+        few iterations at any chi (about 20 at chi 999 for 10^3 cells), M from the fluxes
+        through the cells' faces, a slightly different discretization from the others').
+        The iterative solvers stop at relative residual ``tolerance``. ``krylov``
         picks the iterative solver of "fft": "cg" (conjugate gradients on the equations
         divided by chi, symmetric positive definite when all elements share one shape and
         size and chi >= 0), "gmres" (restarted every ``restart`` steps), or "auto" (CG where
