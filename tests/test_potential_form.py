@@ -96,10 +96,33 @@ def test_system_method_potential_iterations_do_not_grow_with_the_lattice_or_chi(
     assert means[999.0, 16] > means[999.0, 8] and means[99999.0, 16] > means[99999.0, 8]
 
 
+def test_system_method_potential_with_two_materials_approaches_the_cell_constant_solver():
+    # a cube whose lower half has chi 9 and upper half chi 999 in the magnet's field: the two
+    # discretizations (harmonic-mean fluxes between the halves here, cell-constant M there)
+    # must converge to one moment, so their gap must shrink with the lattice (no reference
+    # value exists for this body; the gap's shrinking is the check)
+    def both(n):
+        chi = np.full((n, n, n), 999.0)
+        chi[:, :, : n // 2] = 9.0
+        iron = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01,) * 3, chi=chi, cells=(n, n, n))
+        system = fx.MagneticSystem([fx.CuboidMagnet(**MAGNET)], [iron])
+        p = system.solve(method="potential", tolerance=1e-8)
+        f = system.solve(method="fft", tolerance=1e-10)
+        return p.magnetization()[:, 2].mean(), f.magnetization()[:, 2].mean(), p.report["iterations"]
+
+    # measured: gaps 2.91 / 0.37 kA/m at n = 4 / 12 (0.14 at 20)
+    (p4, f4, _), (p12, f12, its) = both(4), both(12)
+    assert abs(p12 - f12) < 0.5 * abs(p4 - f4), (p4, f4, p12, f12)
+    # the contrast of 111 between the halves costs iterations (a jumping coefficient, which
+    # the form's operator is not built for): 87 at n = 12 against ~20 for one chi, 91 at 20;
+    # the bound is that measurement with a margin, a guard against it growing, not a target
+    assert its <= 95
+
+
 def test_system_method_potential_refuses_what_it_cannot_solve():
     a = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01,) * 3, chi=999.0, cells=(2, 2, 2))
-    b = fx.SoftBlock(center=(0, 0, 0.030), size=(0.01,) * 3, chi=999.0, cells=(2, 2, 2))
-    with pytest.raises(ValueError, match="method.*2 bodies"):
+    b = fx.SoftBlock(center=(0, 0, 0.0301), size=(0.01,) * 3, chi=999.0, cells=(2, 2, 2))
+    with pytest.raises(ValueError, match="method.*not by whole cells"):
         fx.MagneticSystem([fx.CuboidMagnet(**MAGNET)], [a, b]).solve(method="potential")
     flat = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01, 0.01, 0.005), chi=999.0, cells=(2, 2, 2))
     with pytest.raises(ValueError, match="method.*not cubes"):

@@ -335,11 +335,12 @@ class MagneticSystem:
         GMRES above), "dense-lu", "dense-gmres", "fft" (matrix-free GMRES: FFT convolution
         inside each SoftBlock, a precorrected FFT inside each ElementSet of at least 512
         identical cuboids with accuracy ``pfft`` (a PrecorrectedFFT), dense blocks between
-        bodies), "potential" (one magnetizable body of cubic lattice cells with one chi, a
-        SoftBlock of cubes or an ElementSet of identical cubes at lattice positions, solved for
-        its scalar potential at the cells and surface faces by GMRES without preconditioner:
-        few iterations at any chi (about 20 at chi 999 for 10^3 cells), M from the fluxes
-        through the cells' faces, a slightly different discretization from the others').
+        bodies), "potential" (bodies of cubic cells of one size on one lattice, SoftBlocks of
+        cubes or ElementSets of identical cubes at lattice positions, each cell its own chi >=
+        0, solved for the scalar potential of their charges at the cells and surface faces by
+        GMRES without preconditioner: about 20 iterations at any lattice size and chi, M from
+        the fluxes through the cells' faces, a slightly different discretization from the
+        others').
         The iterative solvers stop at relative residual ``tolerance``. ``krylov``
         picks the iterative solver of "fft": "cg" (conjugate gradients on the equations
         divided by chi, symmetric positive definite when all elements share one shape and

@@ -97,23 +97,29 @@ impl ChargeKernel {
 }
 
 /// One flux of the body: through the face between elements `a` and `b` (along +e_axis from a
-/// to b), with coefficient chi / s.
+/// to b). With `s` the distances in cells from the face to the two elements' centres (1/2 to a
+/// cell, 0 to a surface face), the line integral of H = M / chi from a's centre to b's is
+/// `h M_f (s_a / chi_a + s_b / chi_b)` and that of the applied field `h (s_a + s_b) h0_f`
+/// (its value at the face), so `M_f = coef ((s_a + s_b) h0_f + (psi_a - psi_b) / h)` with
+/// `coef = 1 / (s_a / chi_a + s_b / chi_b)`: chi between two cells of one chi and 2 chi at a
+/// surface face, the harmonic mean between two materials.
 #[derive(Clone, Copy, Debug)]
 struct Flux {
     a: usize,
     b: usize,
     coef: f64,
+    /// `s_a + s_b`: 1 between two cells, 1/2 at a surface face.
+    length: f64,
     axis: usize,
     centre: [f64; 3],
 }
 
-/// A body of cubic cells on a lattice with one susceptibility, in its potential form.
+/// Bodies of cubic cells on a lattice, in their potential form.
 pub struct PotentialForm {
     dims: [usize; 3],
     cells: Vec<[i64; 3]>,
     h: f64,
     origin: Vec3,
-    chi: f64,
     /// (kind index, position) of every element: the cells first, then the surface faces.
     elements: Vec<(usize, [i64; 3])>,
     fluxes: Vec<Flux>,
@@ -131,15 +137,32 @@ impl PotentialForm {
 
     /// [`Self::new`] with the product by G chosen.
     pub fn with_product(dims: [usize; 3], mask: &[bool], h: f64, origin: Vec3, chi: f64, product: ChargeProduct) -> Result<PotentialForm> {
+        if !(chi.is_finite() && chi > 0.0) {
+            return Err(FerroxError::invalid("chi", chi, "a finite susceptibility > 0"));
+        }
         let [nx, ny, nz] = dims;
         if mask.len() != nx * ny * nz {
             return Err(FerroxError::invalid("mask", format!("{} entries", mask.len()), format!("nx * ny * nz = {} entries", nx * ny * nz)));
         }
+        let cell_chi: Vec<f64> = mask.iter().map(|&m| if m { chi } else { 0.0 }).collect();
+        Self::with_susceptibilities(dims, &cell_chi, h, origin, product)
+    }
+
+    /// Cells of any susceptibilities: `cell_chi[i + nx (j + ny k)]` > 0 in the bodies' cells,
+    /// 0 elsewhere. Cells that touch form one body; a face between two cells of different chi
+    /// carries no charge of its own (one flux through it, the harmonic mean of their chi).
+    pub fn with_susceptibilities(dims: [usize; 3], cell_chi: &[f64], h: f64, origin: Vec3, product: ChargeProduct) -> Result<PotentialForm> {
+        let [nx, ny, nz] = dims;
+        if cell_chi.len() != nx * ny * nz {
+            return Err(FerroxError::invalid("mask", format!("{} entries", cell_chi.len()), format!("nx * ny * nz = {} entries", nx * ny * nz)));
+        }
+        if let Some(i) = cell_chi.iter().position(|c| !(c.is_finite() && *c >= 0.0)) {
+            return Err(FerroxError::invalid(format!("chi[{i}]"), cell_chi[i], "a finite susceptibility > 0 in a body's cell, 0 outside"));
+        }
+        let mask: Vec<bool> = cell_chi.iter().map(|&c| c > 0.0).collect();
+        let mask = &mask[..];
         if !(h.is_finite() && h > 0.0) {
             return Err(FerroxError::invalid("h", h, "a finite cell size > 0 [m]"));
-        }
-        if !(chi.is_finite() && chi > 0.0) {
-            return Err(FerroxError::invalid("chi", chi, "a finite susceptibility > 0"));
         }
         if !origin.iter().all(|v| v.is_finite()) {
             return Err(FerroxError::invalid("origin", format!("{origin:?}"), "finite coordinates [m]"));
@@ -177,6 +200,7 @@ impl PotentialForm {
             c
         };
         for (ci, &c) in cells.iter().enumerate() {
+            let q0 = c[0] as usize + nx * (c[1] as usize + ny * c[2] as usize);
             for axis in 0..3 {
                 let mut up = c;
                 up[axis] += 1;
@@ -187,7 +211,8 @@ impl PotentialForm {
                     Some(q) => {
                         let cj = index[q];
                         let f = fluxes.len();
-                        fluxes.push(Flux { a: ci, b: cj, coef: chi, axis, centre: centre(axis, up) });
+                        let coef = 1.0 / (0.5 / cell_chi[q0] + 0.5 / cell_chi[q]);
+                        fluxes.push(Flux { a: ci, b: cj, coef, length: 1.0, axis, centre: centre(axis, up) });
                         cell_faces[ci][axis][1] = f;
                         cell_faces[cj][axis][0] = f;
                     }
@@ -195,7 +220,7 @@ impl PotentialForm {
                         let e = elements.len();
                         elements.push((axis + 1, up));
                         let f = fluxes.len();
-                        fluxes.push(Flux { a: ci, b: e, coef: 2.0 * chi, axis, centre: centre(axis, up) });
+                        fluxes.push(Flux { a: ci, b: e, coef: 2.0 * cell_chi[q0], length: 0.5, axis, centre: centre(axis, up) });
                         cell_faces[ci][axis][1] = f;
                     }
                 }
@@ -203,7 +228,7 @@ impl PotentialForm {
                     let e = elements.len();
                     elements.push((axis + 1, c));
                     let f = fluxes.len();
-                    fluxes.push(Flux { a: e, b: ci, coef: 2.0 * chi, axis, centre: centre(axis, c) });
+                    fluxes.push(Flux { a: e, b: ci, coef: 2.0 * cell_chi[q0], length: 0.5, axis, centre: centre(axis, c) });
                     cell_faces[ci][axis][0] = f;
                 }
             }
@@ -233,7 +258,7 @@ impl PotentialForm {
         } else {
             Product::Fft(ChargeConvolution::new(dims))
         };
-        Ok(PotentialForm { dims, cells, h, origin, chi, elements, fluxes, cell_faces, product })
+        Ok(PotentialForm { dims, cells, h, origin, elements, fluxes, cell_faces, product })
     }
 
     /// The lattice's dimensions.
@@ -297,13 +322,13 @@ impl PotentialForm {
         }
         opts.validate()?;
         let ne = self.elements.len();
-        let q0 = self.charges(&h0.iter().map(|v| self.chi * v).collect::<Vec<_>>());
+        let q0 = self.charges(&self.fluxes.iter().zip(h0).map(|(f, v)| f.coef * f.length * v).collect::<Vec<_>>());
         let mut b = vec![0.0; ne];
         self.apply_g(&q0, &mut b);
         b.iter_mut().for_each(|v| *v *= self.h);
         let mut psi = vec![0.0; ne];
         let rep = gmres(self, &NoPreconditioner, &b, &mut psi, opts)?;
-        let flux: Vec<f64> = self.fluxes.iter().zip(h0).map(|(f, &h)| self.chi * h + f.coef * (psi[f.a] - psi[f.b]) / self.h).collect();
+        let flux: Vec<f64> = self.fluxes.iter().zip(h0).map(|(f, &h)| f.coef * (f.length * h + (psi[f.a] - psi[f.b]) / self.h)).collect();
         let m = self.cell_faces.iter().map(|cf| std::array::from_fn(|d| 0.5 * (flux[cf[d][0]] + flux[cf[d][1]]))).collect();
         Ok((m, rep))
     }
@@ -325,59 +350,101 @@ impl LinearOperator for PotentialForm {
     }
 }
 
-/// `Method::Potential` of [`MagneticSystem`]: the system's one magnetizable body, cubic cells
-/// on a lattice with one susceptibility, solved in its potential form (the applied field at
-/// the faces from the system's sources), each element's M the mean of its cell's face fluxes.
-/// The report's residual is the potential equations' (GMRES, no preconditioner, to
-/// `opts.gmres`).
+/// `Method::Potential` of [`MagneticSystem`]: the system's magnetizable bodies, cubic cells of
+/// one size on one lattice (each body on its own lattice, the lattices offset by whole cells),
+/// solved together in their potential form with each cell's chi (the applied field at the
+/// faces from the system's sources), each element's M the mean of its cell's face fluxes.
+/// Elements of chi 0 are no part of any body (M = 0). The report's residual is the potential
+/// equations' (GMRES, no preconditioner, to `opts.gmres`).
 pub struct PotentialSolver;
 
+/// The bodies' common lattice may hold at most this many times as many cells as they have
+/// elements (bodies far apart would make its FFT grids mostly empty).
+pub const MAX_COMMON_LATTICE_FILL: usize = 8;
+
 impl PotentialSolver {
-    /// The body's form, or why the system has none.
+    /// The bodies' form and each element's cell in it (`usize::MAX` for chi 0), or why the
+    /// system has none.
     pub fn form(sys: &MagneticSystem) -> Result<(PotentialForm, Vec<usize>)> {
         let el = &sys.elements;
-        let refuse = |why: &str| Err(FerroxError::invalid("method", "'potential'", format!("a system of one magnetizable body of cubic cells on a lattice with one chi > 0 (a SoftBlock of cubes, or an ElementSet of identical cubes at lattice positions): {why}")));
-        if el.bodies.len() != 1 {
-            return refuse(&format!("this system has {} bodies", el.bodies.len()));
-        }
-        let body = &el.bodies[0];
-        let Some(lat) = body.lattice else {
-            return refuse("the body is not on a lattice");
+        let refuse = |why: String| -> Result<(PotentialForm, Vec<usize>)> {
+            Err(FerroxError::invalid("method", "'potential'", format!("bodies of cubic cells of one size on one lattice with chi >= 0 (SoftBlocks of cubes, ElementSets of identical cubes at lattice positions): {why}")))
         };
-        let h = lat.spacing[0];
-        if lat.spacing.iter().any(|s| (s - h).abs() > 1e-12 * h) {
-            return refuse(&format!("the cells are {:?} m, not cubes", lat.spacing));
+        let mut h = f64::NAN;
+        let mut lo = [f64::INFINITY; 3];
+        for b in &el.bodies {
+            let Some(lat) = b.lattice else {
+                return refuse(format!("body '{}' is not on a lattice", b.name));
+            };
+            if h.is_nan() {
+                h = lat.spacing[0];
+            }
+            if lat.spacing.iter().any(|s| (s - h).abs() > 1e-12 * h) {
+                return refuse(format!("body '{}' has cells of {:?} m, not cubes of {h} m", b.name, lat.spacing));
+            }
+            if (b.start..b.end).any(|e| el.shape[e] != Shape::Cuboid || el.half[e].iter().any(|v| (2.0 * v - h).abs() > 1e-9 * h)) {
+                return refuse(format!("an element of body '{}' does not fill its lattice cell", b.name));
+            }
+            for d in 0..3 {
+                lo[d] = lo[d].min(lat.origin[d]);
+            }
         }
-        let (n, chi) = (body.end - body.start, el.chi[body.start]);
-        if (body.start..body.end).any(|e| el.shape[e] != Shape::Cuboid || el.half[e].iter().any(|v| (2.0 * v - h).abs() > 1e-9 * h)) {
-            return refuse("some element does not fill its lattice cell");
+        if let Some(e) = (0..el.len()).find(|&e| !(el.chi[e] >= 0.0)) {
+            return refuse(format!("chi {} at element {e}", el.chi[e]));
         }
-        if let Some(e) = (body.start..body.end).find(|&e| el.chi[e] != chi) {
-            return refuse(&format!("chi {} at element {} differs from chi {chi} at element {}", el.chi[e], e - body.start, 0));
+        // each body's offset on the common lattice (whole cells, to 1e-9 of a cell)
+        let mut dims = [0usize; 3];
+        let mut offsets = Vec::with_capacity(el.bodies.len());
+        for b in &el.bodies {
+            let lat = b.lattice.expect("checked above");
+            let mut off = [0usize; 3];
+            for d in 0..3 {
+                let q = (lat.origin[d] - lo[d]) / h;
+                if (q - q.round()).abs() > 1e-9 {
+                    return refuse(format!("body '{}' is offset by {q} cells along axis {d} from the others' lattice, not by whole cells", b.name));
+                }
+                off[d] = q.round() as usize;
+                dims[d] = dims[d].max(off[d] + lat.dims[d]);
+            }
+            offsets.push(off);
         }
-        if !(chi > 0.0) {
-            return refuse(&format!("chi is {chi}"));
+        let total = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).unwrap_or(usize::MAX);
+        if total > MAX_COMMON_LATTICE_FILL * el.len().max(1) {
+            return refuse(format!("their common lattice of {dims:?} cells is more than {MAX_COMMON_LATTICE_FILL} times their {} elements", el.len()));
         }
-        let total = lat.dims[0] * lat.dims[1] * lat.dims[2];
-        let flat: Vec<usize> = match &body.lattice_index {
-            Some(idx) => idx.clone(),
-            None => (0..n).collect(),
-        };
-        let mut mask = vec![false; total];
-        flat.iter().for_each(|&f| mask[f] = true);
-        // the form's cells are the set ones in increasing flat index: element e's is the rank
-        // of its flat index among them
+        let mut cell_chi = vec![0.0; total];
+        let mut flat = vec![usize::MAX; el.len()];
+        let mut taken = vec![false; total];
+        for (b, off) in el.bodies.iter().zip(&offsets) {
+            for e in b.start..b.end {
+                let (i, j, k) = b.lattice_coords(e);
+                let f = (i + off[0]) + dims[0] * ((j + off[1]) + dims[1] * (k + off[2]));
+                if taken[f] {
+                    return refuse(format!("two elements in one cell (element {e} of body '{}')", b.name));
+                }
+                taken[f] = true;
+                if el.chi[e] > 0.0 {
+                    cell_chi[f] = el.chi[e];
+                    flat[e] = f;
+                }
+            }
+        }
+        if cell_chi.iter().all(|&c| c == 0.0) {
+            return refuse("every element has chi 0".into());
+        }
+        // the form's cells are those of chi > 0 in increasing flat index: an element's is the
+        // rank of its flat index among them
         let mut rank = vec![usize::MAX; total];
         let mut r = 0;
-        for (f, &m) in mask.iter().enumerate() {
-            if m {
+        for (f, &c) in cell_chi.iter().enumerate() {
+            if c > 0.0 {
                 rank[f] = r;
                 r += 1;
             }
         }
-        let corner = std::array::from_fn(|d| lat.origin[d] - 0.5 * h);
-        let form = PotentialForm::new(lat.dims, &mask, h, corner, chi)?;
-        Ok((form, flat.iter().map(|&f| rank[f]).collect()))
+        let corner = std::array::from_fn(|d| lo[d] - 0.5 * h);
+        let form = PotentialForm::with_susceptibilities(dims, &cell_chi, h, corner, ChargeProduct::Auto)?;
+        Ok((form, flat.iter().map(|&f| if f == usize::MAX { usize::MAX } else { rank[f] }).collect()))
     }
 }
 
@@ -388,7 +455,7 @@ impl InteractionSolver for PotentialSolver {
         let h0: Vec<f64> = form.faces().par_iter().map(|&(c, axis)| sys.source_h(c)[axis]).collect();
         let assembly_seconds = t0.elapsed().as_secs_f64();
         let (m, rep) = form.solve(&h0, &opts.gmres)?;
-        let x = cell_of.iter().flat_map(|&c| m[c]).collect();
+        let x = cell_of.iter().flat_map(|&c| if c == usize::MAX { [0.0; 3] } else { m[c] }).collect();
         Ok(Solved { x, iterations: rep.iterations, relative_residual: rep.relative_residual, assembly_seconds, krylov: "gmres" })
     }
 }
@@ -501,16 +568,32 @@ mod tests {
                 assert!((s2.m[k][d] - sol.m[i][d]).abs() <= 1e-9 * mean);
             }
         }
-        // refused, with the method named: two bodies; cells that are not cubes; chi varying
-        let mut two = MagneticSystem { sources: sys.sources.clone(), ..Default::default() };
-        two.elements.add_block("a", [0.0, 0.0, 0.015], [0.01; 3], &[999.0], [2, 2, 2]).unwrap();
-        two.elements.add_block("b", [0.0, 0.0, 0.030], [0.01; 3], &[999.0], [2, 2, 2]).unwrap();
-        let mut flat = MagneticSystem { sources: sys.sources.clone(), ..Default::default() };
+        // two blocks that touch on one lattice are the block of both: the lower and upper
+        // halves of a 2 x 2 x 4 block
+        let src = sys.sources.clone();
+        let mut two = MagneticSystem { sources: src.clone(), ..Default::default() };
+        two.elements.add_block("a", [0.0, 0.0, 0.015], [0.01, 0.01, 0.01], &[999.0], [2, 2, 2]).unwrap();
+        two.elements.add_block("b", [0.0, 0.0, 0.025], [0.01, 0.01, 0.01], &[999.0], [2, 2, 2]).unwrap();
+        let mut one = MagneticSystem { sources: src.clone(), ..Default::default() };
+        one.elements.add_block("ab", [0.0, 0.0, 0.020], [0.01, 0.01, 0.02], &[999.0], [2, 2, 4]).unwrap();
+        let (s2, s1) = (two.solve(&opts).unwrap(), one.solve(&opts).unwrap());
+        let scale = s1.m.iter().map(|v| v[2].abs()).fold(0.0, f64::max);
+        for (a, b) in s2.m.iter().zip(&s1.m) {
+            for d in 0..3 {
+                assert!((a[d] - b[d]).abs() <= 1e-9 * scale, "{a:?} {b:?}");
+            }
+        }
+        // refused, with the method named: cells that are not cubes; a body off the others'
+        // lattice; bodies so far apart that their lattice would be mostly empty
+        let mut flat = MagneticSystem { sources: src.clone(), ..Default::default() };
         flat.elements.add_block("a", [0.0, 0.0, 0.015], [0.01, 0.01, 0.005], &[999.0], [2, 2, 2]).unwrap();
-        let mut mixed = MagneticSystem { sources: sys.sources.clone(), ..Default::default() };
-        let chis: Vec<f64> = (0..8).map(|i| 10.0 + i as f64).collect();
-        mixed.elements.add_block("a", [0.0, 0.0, 0.015], [0.01; 3], &chis, [2, 2, 2]).unwrap();
-        for (s, why) in [(&two, "2 bodies"), (&flat, "not cubes"), (&mixed, "differs")] {
+        let mut off = MagneticSystem { sources: src.clone(), ..Default::default() };
+        off.elements.add_block("a", [0.0, 0.0, 0.015], [0.01; 3], &[999.0], [2, 2, 2]).unwrap();
+        off.elements.add_block("b", [0.0, 0.0, 0.0301], [0.01; 3], &[999.0], [2, 2, 2]).unwrap();
+        let mut far = MagneticSystem { sources: src.clone(), ..Default::default() };
+        far.elements.add_block("a", [0.0, 0.0, 0.015], [0.01; 3], &[999.0], [2, 2, 2]).unwrap();
+        far.elements.add_block("b", [0.0, 0.0, 0.215], [0.01; 3], &[999.0], [2, 2, 2]).unwrap();
+        for (s, why) in [(&flat, "not cubes"), (&off, "not by whole cells"), (&far, "more than 8 times")] {
             let e = s.solve(&opts).err().expect("refused").to_string();
             assert!(e.contains("method") && e.contains(why), "{e}");
         }

@@ -32,9 +32,10 @@ pub enum Method {
     /// FFT ([`crate::pfft`]) within each off-lattice body of identical cuboids, dense blocks
     /// for every other pair of bodies; same preconditioner.
     Fft,
-    /// One body of cubic lattice cells with one chi in its scalar-potential form
-    /// ([`crate::potential`]): unknowns the potential at cells and surface faces, M from the
-    /// face fluxes, GMRES with no preconditioner, iterations growing like log n at high chi.
+    /// Bodies of cubic cells on one lattice, any chi >= 0 per cell, in their scalar-potential
+    /// form ([`crate::potential`]): unknowns the potential at cells and surface faces, M from
+    /// the face fluxes, GMRES with no preconditioner, iterations flat in n and chi (18-20 at
+    /// chi 999-99999 from 8^3 to 40^3 cells, docs/benchmarks.md).
     Potential,
 }
 
