@@ -113,10 +113,9 @@ def test_system_method_potential_with_two_materials_approaches_the_cell_constant
     # measured: gaps 2.91 / 0.37 kA/m at n = 4 / 12 (0.14 at 20)
     (p4, f4, _), (p12, f12, its) = both(4), both(12)
     assert abs(p12 - f12) < 0.5 * abs(p4 - f4), (p4, f4, p12, f12)
-    # the contrast of 111 between the halves costs iterations (a jumping coefficient, which
-    # the form's operator is not built for): 87 at n = 12 against ~20 for one chi, 91 at 20;
-    # the bound is that measurement with a margin, a guard against it growing, not a target
-    assert its <= 95
+    # the contrast of 111 between the halves: 87 GMRES iterations at n = 12 without the
+    # scaling by 1 / chi, 29 with it (28 / 30 at 8 / 20), against 20 for one chi
+    assert its <= 32
 
 
 def test_system_method_potential_refuses_what_it_cannot_solve():

@@ -338,7 +338,8 @@ class MagneticSystem:
         bodies), "potential" (bodies of cubic cells of one size on one lattice, SoftBlocks of
         cubes or ElementSets of identical cubes at lattice positions, each cell its own chi >=
         0, solved for the scalar potential of their charges at the cells and surface faces by
-        GMRES without preconditioner: about 20 iterations at any lattice size and chi, M from
+        GMRES scaled by each cell's 1 / chi: about 20 iterations at any lattice size and chi
+        (about 30 across materials of contrast 100 to 10^4), M from
         the fluxes through the cells' faces, a slightly different discretization from the
         others').
         The iterative solvers stop at relative residual ``tolerance``. ``krylov``

@@ -1,11 +1,12 @@
-//! The reduced scalar-potential form of the magnetization problem for a body of cubic cells on
+//! The reduced scalar-potential form of the magnetization problem for bodies of cubic cells on
 //! a lattice (docs/benchmarks.md, "Other unknowns on the same lattice"; the numpy study is
 //! `benchmarks/magnetic_faces.py`). The product by G is dense for small bodies and an FFT
 //! convolution over the four element lattices ([`crate::fft::ChargeConvolution`]) otherwise.
 //!
-//! The unknown is the potential psi of the body's own charges, one value on each cell and on
-//! each face of the body's surface (their means). The magnetization is carried by its flux
-//! through every face of the body's cells,
+//! The unknown is the potential psi of the bodies' own charges, one value on each cell and on
+//! each face of the bodies' surface (their means). The magnetization is carried by its flux
+//! through every face of the bodies' cells (one chi: chi between two cells, 2 chi to a surface
+//! face; several: [`Flux`]),
 //!
 //!   M_f = chi (h0_f + (psi_a - psi_b) / (s h)),
 //!
@@ -20,14 +21,15 @@
 //! G the Coulomb integrals of unit elements ([`crate::kernels::charge`]). Because an applied
 //! field is curl-free in the body, M of a uniform chi is a gradient and this form loses
 //! nothing against face elements (RT0); it has no near-kernel for CG or GMRES to resolve, which
-//! is why its iteration count grows like log n at chi = 1000 where the cell-constant form's
-//! grows like n. The cell's M reported is the mean of its two faces' fluxes per direction.
+//! is why its GMRES count stays at 18-20 from 8^3 to 40^3 cells and chi 999 to 99999, where the
+//! cell-constant form's grows like n. The cell's M reported is the mean of its two faces'
+//! fluxes per direction.
 
 use crate::elements::Shape;
 use crate::fft::ChargeConvolution;
 use crate::kernels::charge::{element_pair, Element};
 use crate::system::{InteractionSolver, MagneticSystem, SolveOptions, Solved};
-use ferrox_core::krylov::{gmres, GmresOptions, KrylovReport, LinearOperator, NoPreconditioner};
+use ferrox_core::krylov::{gmres, GmresOptions, KrylovReport, LinearOperator, Preconditioner};
 use ferrox_core::vec3::Vec3;
 use ferrox_core::{FerroxError, Result};
 use rayon::prelude::*;
@@ -126,6 +128,8 @@ pub struct PotentialForm {
     /// Per cell and axis, the fluxes through its low and high face.
     cell_faces: Vec<[[usize; 2]; 3]>,
     product: Product,
+    /// Each cell's chi, in `cells`' order.
+    cell_chi: Vec<f64>,
 }
 
 impl PotentialForm {
@@ -258,7 +262,8 @@ impl PotentialForm {
         } else {
             Product::Fft(ChargeConvolution::new(dims))
         };
-        Ok(PotentialForm { dims, cells, h, origin, elements, fluxes, cell_faces, product })
+        let cell_chi = cells.iter().map(|c| cell_chi[c[0] as usize + nx * (c[1] as usize + ny * c[2] as usize)]).collect();
+        Ok(PotentialForm { dims, cells, h, origin, elements, fluxes, cell_faces, product, cell_chi })
     }
 
     /// The lattice's dimensions.
@@ -312,7 +317,8 @@ impl PotentialForm {
     }
 
     /// The magnetization [A/m] of each cell for the applied field's normal components `h0`
-    /// [A/m] at [`Self::faces`], GMRES with no preconditioner to `opts`' tolerance.
+    /// [A/m] at [`Self::faces`], GMRES to `opts`' tolerance, right preconditioned by each
+    /// element's 1 / chi ([`ChiScaling`]; nothing with one chi).
     pub fn solve(&self, h0: &[f64], opts: &GmresOptions) -> Result<(Vec<Vec3>, KrylovReport)> {
         if h0.len() != self.fluxes.len() {
             return Err(FerroxError::invalid("h0", format!("{} values", h0.len()), format!("one per face ({})", self.fluxes.len())));
@@ -327,10 +333,37 @@ impl PotentialForm {
         self.apply_g(&q0, &mut b);
         b.iter_mut().for_each(|v| *v *= self.h);
         let mut psi = vec![0.0; ne];
-        let rep = gmres(self, &NoPreconditioner, &b, &mut psi, opts)?;
+        let rep = gmres(self, &ChiScaling::new(self), &b, &mut psi, opts)?;
         let flux: Vec<f64> = self.fluxes.iter().zip(h0).map(|(f, &h)| f.coef * (f.length * h + (psi[f.a] - psi[f.b]) / self.h)).collect();
         let m = self.cell_faces.iter().map(|cf| std::array::from_fn(|d| 0.5 * (flux[cf[d][0]] + flux[cf[d][1]]))).collect();
         Ok((m, rep))
+    }
+}
+
+/// The right preconditioner of the form: each unknown divided by its element's chi (a cell's
+/// own, a surface face's cell's). With one chi it is a scalar, which GMRES does not see; across
+/// materials it takes out the contrast of the flux coefficients, a diagonal congruence of
+/// the jumping-coefficient Laplacian inside `G Q F`. Measured (docs/benchmarks.md): a cube of
+/// chi 9 below chi 999 went from 75-91 GMRES iterations (8^3 to 20^3 cells) to 28-30, and
+/// chi 9 below 99999 from 101-133 to 33-36.
+struct ChiScaling(Vec<f64>);
+
+impl ChiScaling {
+    fn new(form: &PotentialForm) -> Self {
+        let mut d = vec![0.0; form.elements.len()];
+        d[..form.cell_chi.len()].copy_from_slice(&form.cell_chi);
+        for f in form.fluxes.iter().filter(|f| f.length == 0.5) {
+            // a surface face's flux: coef = 2 chi of its cell, the face one of a and b
+            let face = if f.a >= form.cell_chi.len() { f.a } else { f.b };
+            d[face] = 0.5 * f.coef;
+        }
+        ChiScaling(d.into_iter().map(|c| 1.0 / c).collect())
+    }
+}
+
+impl Preconditioner for ChiScaling {
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        z.par_iter_mut().zip(r.par_iter()).zip(self.0.par_iter()).with_min_len(4096).for_each(|((z, r), d)| *z = r * d);
     }
 }
 
@@ -355,7 +388,7 @@ impl LinearOperator for PotentialForm {
 /// solved together in their potential form with each cell's chi (the applied field at the
 /// faces from the system's sources), each element's M the mean of its cell's face fluxes.
 /// Elements of chi 0 are no part of any body (M = 0). The report's residual is the potential
-/// equations' (GMRES, no preconditioner, to `opts.gmres`).
+/// equations' (GMRES to `opts.gmres`).
 pub struct PotentialSolver;
 
 /// The bodies' common lattice may hold at most this many times as many cells as they have
