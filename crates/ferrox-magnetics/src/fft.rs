@@ -398,8 +398,9 @@ impl LatticeConvolution {
 /// `n_d + 1` positions along d), and G between a kind `t` at `x` and a kind `s` at `y` depends on
 /// `y - x` only, so the product is 16 discrete convolutions, done as one: four element grids
 /// transformed, a 4 x 4 matrix per frequency, four transformed back. All four grids are zero
-/// padded to `2 (n_d + 1)`, so the offsets `-n_d..=n_d` of every pair of kinds fit without
-/// wrapping. The kernel table (10 spectra: `G_ts(e) = G_st(-e)`, so the spectrum of (t, s) is the
+/// padded to at least `2 n_d + 1` (the next even size with no prime factor above 13, which
+/// rustfft transforms by its butterflies; 82 = 2 x 41 took 1.7x the time of 84, 140 against
+/// 130 = 2 x 5 x 13 was slower for its size), so the offsets `-n_d..=n_d` of every pair of kinds fit without wrapping. The kernel table (10 spectra: `G_ts(e) = G_st(-e)`, so the spectrum of (t, s) is the
 /// complex conjugate of (s, t)'s) depends on the lattice's cell counts only (G is in units of
 /// the cell) and is kept in the kernel cache as the cuboid kernel's is.
 pub struct ChargeConvolution {
@@ -407,6 +408,23 @@ pub struct ChargeConvolution {
     fft: Fft3,
     /// Spectra of the pairs `t <= s` in [`charge_pair`]'s order, pre-scaled by `1 / (px py pz)`.
     kernel: KernelSpectra,
+}
+
+/// The smallest even number >= `m` with no prime factor above 13.
+fn smooth_even(m: usize) -> usize {
+    let mut p = m.max(2) + m % 2;
+    loop {
+        let mut r = p;
+        for f in [2, 3, 5, 7, 11, 13] {
+            while r % f == 0 {
+                r /= f;
+            }
+        }
+        if r == 1 {
+            return p;
+        }
+        p += 2;
+    }
 }
 
 /// Index of the kernel spectrum of kinds `t <= s` (kinds 0..4, [`crate::kernels::charge::Element::ALL`]).
@@ -420,7 +438,7 @@ fn charge_pair(t: usize, s: usize) -> usize {
 impl ChargeConvolution {
     pub fn new(dims: [usize; 3]) -> Self {
         use crate::kernels::charge::{element_pair, Element};
-        let p = dims.map(|n| 2 * (n + 1));
+        let p = dims.map(|n| smooth_even(2 * n + 1));
         let fft = Fft3::new(p);
         if let Some(Cached::Kernel(kernel)) = cache_get(&CacheKey::Charge(dims)) {
             return ChargeConvolution { dims, fft, kernel };
@@ -628,6 +646,11 @@ impl CirculantInverse {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn smooth_sizes_are_even_and_13_smooth() {
+        assert_eq!([3, 9, 41, 61, 81, 101, 129, 201].map(smooth_even), [4, 10, 42, 64, 84, 104, 130, 208]);
+    }
 
     #[test]
     fn kernels_are_kept_by_geometry() {
