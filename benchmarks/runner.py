@@ -143,7 +143,7 @@ def main():
     ap.add_argument("--case", required=True, choices=sorted(CASES) + ["scaling"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--n", type=int, default=10, help="scaling: cells per edge")
-    ap.add_argument("--solver", default="auto", help="scaling: fft, fft-gmres, dense-gmres, grouped, auto")
+    ap.add_argument("--solver", default="auto", help="scaling: fft, fft-gmres, potential, dense-gmres, grouped, auto")
     a = ap.parse_args()
     if a.case == "scaling":
         run, answer = scaling_case(a.impl, a.n, a.solver)

@@ -9,8 +9,8 @@ point for the large sizes. Writes benchmarks/results/scaling.{json,md,png}.
     python benchmarks/scaling.py --target-rows   # issue 3's 27k / 64k / 125k rows only
     python benchmarks/scaling.py --sizes 100     # re-run these sizes only, merged into scaling.json
 
-`--target-rows`: ferrox FFT (CG) and magpylib-material-response at 30^3, 40^3 and 50^3 cells,
-the two interleaved in one run (ferrox medians of 3 in its process, the peer one run per
+`--target-rows`: ferrox FFT (CG), ferrox's potential form (`method="potential"`) and
+magpylib-material-response at 30^3, 40^3 and 50^3 cells, interleaved in one run (ferrox medians of 3 in its process, the peer one run per
 size, as each takes one to two minutes); writes benchmarks/results/scaling_targets.{json,md}.
 """
 
@@ -53,23 +53,32 @@ def target_rows(peer, cap):
     rows = []
     for n in (30, 40, 50):
         fx = point(sys.executable, "ferrox", "fft", n, cap, repeats=3)
+        fp = point(sys.executable, "ferrox", "potential", n, cap, repeats=3)
         mm = point(peer, "mmr", "auto", n, cap, repeats=1)
-        row = {"n": n, "ferrox": fx, "mmr": mm}
+        row = {"n": n, "ferrox": fx, "ferrox_potential": fp, "mmr": mm}
         if "median_s" in fx and "median_s" in mm:
             row["ratio"] = mm["median_s"] / fx["median_s"]
             row["dBz"] = abs(fx["answer"]["B_gap_T"][0][2] - mm["answer"]["B_gap_T"][0][2])
+        if "median_s" in fp and "median_s" in mm:
+            row["ratio_potential"] = mm["median_s"] / fp["median_s"]
+            row["dBz_potential"] = abs(fp["answer"]["B_gap_T"][0][2] - mm["answer"]["B_gap_T"][0][2])
         rows.append(row)
-        print(json.dumps({"n": n, "ferrox_s": fx.get("median_s"), "mmr_s": mm.get("median_s"), "ratio": row.get("ratio")}), flush=True)
+        print(json.dumps({"n": n, "ferrox_s": fx.get("median_s"), "ferrox_potential_s": fp.get("median_s"), "mmr_s": mm.get("median_s"),
+                          "ratio": row.get("ratio"), "ratio_potential": row.get("ratio_potential")}), flush=True)
     (HERE / "results").mkdir(exist_ok=True)
     (HERE / "results" / "scaling_targets.json").write_text(json.dumps(rows, indent=1))
-    lines = ["| cells | ferrox FFT [s] / [MiB] (solver, iterations) | mmr FFT+GMRES [s] / [MiB] | ratio | abs. difference in B_z(gap) [T] |",
-             "|---|---|---|---|---|"]
+    lines = ["| cells | ferrox FFT [s] / [MiB] (solver, iterations) | ferrox potential [s] / [MiB] (iterations) "
+             "| mmr FFT+GMRES [s] / [MiB] | ratio mmr / FFT | ratio mmr / potential "
+             "| abs. difference in B_z(gap) to mmr [T]: FFT / potential |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
-        fx, mm = r["ferrox"], r["mmr"]
+        fx, fp, mm = r["ferrox"], r["ferrox_potential"], r["mmr"]
         f = (f"{fx['median_s']:.3g} / {fx['peak_rss_MiB']:.0f} ({fx['answer'].get('krylov')}, {fx['answer'].get('iterations')})"
              if "median_s" in fx else fx["error"])
+        q = (f"{fp['median_s']:.3g} / {fp['peak_rss_MiB']:.0f} ({fp['answer'].get('iterations')})" if "median_s" in fp else fp["error"])
         m = f"{mm['median_s']:.3g} / {mm['peak_rss_MiB']:.0f}" if "median_s" in mm else mm["error"]
-        lines.append(f"| {r['n']}^3 = {r['n'] ** 3} | {f} | {m} | {r.get('ratio', float('nan')):.1f}x | {r.get('dBz', float('nan')):.1e} |")
+        lines.append(f"| {r['n']}^3 = {r['n'] ** 3} | {f} | {q} | {m} | {r.get('ratio', float('nan')):.1f}x "
+                     f"| {r.get('ratio_potential', float('nan')):.1f}x | {r.get('dBz', float('nan')):.1e} / {r.get('dBz_potential', float('nan')):.1e} |")
     (HERE / "results" / "scaling_targets.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
