@@ -172,3 +172,23 @@ def test_smooth_grouping_keeps_the_moment_of_a_thin_slab(layers, offset):
         ref = system.solve("dense-lu").magnetization().sum(0)[d]
         g = system.solve("grouped", voxel=1e-3, grouping="smooth").magnetization().sum(0)[d]
         assert g == pytest.approx(ref, rel=2.5e-2)
+
+
+def test_grouped_sphere_packing_at_high_chi_matches_the_ungrouped_solve():
+    # 8^3 steel-like balls (chi 999, 0.98 mm on a 1 mm lattice, jittered by up to 0.02 mm)
+    # above the 1 T cube magnet, 2 x 2 x 2 balls per 2 mm voxel: the grouped mean M_z against
+    # the ungrouped dense solve of the 512 spheres (the reference: the thesis's own
+    # one-sphere-one-element model). Measured 315.1 against 315.8 kA/m with the voxels'
+    # Maxwell-Garnett susceptibility; the plain fill-fraction rule phi * chi gave 679.9 (2.2x).
+    # Tolerance 2 %: an effective medium at fill 0.49 on a cubic lattice of spheres is not
+    # exact (Rayleigh's higher multipoles), and the 26-neighbour fit over 4^3 voxels is coarse.
+    rng = np.random.default_rng(1)
+    g = (np.arange(8) - 3.5) * 1.0e-3
+    c = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + (0, 0, 0.010)
+    c += rng.uniform(-0.02e-3, 0.02e-3, c.shape)
+    balls = fx.ElementSet(centers=c, sizes=np.full(len(c), 0.98e-3), chi=999.0, shape="sphere")
+    magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01,) * 3, polarization=(0, 0, 1.0))
+    system = fx.MagneticSystem([magnet], [balls])
+    ref = system.solve("dense", tolerance=1e-10).magnetization()[:, 2].mean()
+    grouped = system.solve("grouped", voxel=2e-3, tolerance=1e-10).magnetization()[:, 2].mean()
+    assert abs(grouped / ref - 1) < 0.02, (grouped, ref)

@@ -11,8 +11,11 @@
 //! voxel thus keeps its place and the material its density; a voxel-sized element with a
 //! diluted susceptibility instead (the plain volume-fraction rule) would spread the material
 //! over the whole voxel, which for a half-full surface layer in a normal field overstates its
-//! magnetization by (1 + chi) / (1 + chi/2) (20% at chi = 0.5; tested). The fit and the
-//! particle values use the material magnetization `M_element / phi`. Full voxels form a
+//! magnetization by (1 + chi) / (1 + chi/2) (20% at chi = 0.5; tested). A voxel of spheres
+//! (which fill at most 0.52 of a box of their cells even when they touch) takes the
+//! Maxwell-Garnett susceptibility `3 phi chi / (3 + (1 - phi) chi)` instead: the mean
+//! magnetization of spheres of chi at volume fraction phi, each polarized by its own shape.
+//! The fit and the particle values use the material magnetization `M_element / phi`. Full voxels form a
 //! lattice (FFT path); the partial ones are a second set.
 //!
 //! Particles in dropped voxels (fewer than `min_particles`) take the material magnetization
@@ -239,7 +242,12 @@ impl MagneticSystem {
             let f = (vol / vbox).min(1.0);
             kept.push(*k);
             phi.push(f);
-            chi.push(f * chi_mean);
+            // spheres do not fill space: their voxel is a Maxwell-Garnett medium (spheres of
+            // chi at volume fraction f in vacuum), which is f chi to first order in chi but
+            // stays bounded as chi grows (3 f / (1 - f) for chi -> infinity), where f chi
+            // overstated a chi 999 packing's mean M by 2.2x (docs/validation.md)
+            let spheres = members.iter().all(|&i| el.shape[i] == Shape::Sphere);
+            chi.push(if spheres { 3.0 * f * chi_mean / (3.0 + (1.0 - f) * chi_mean) } else { f * chi_mean });
             let centre = if is_full { [vlo[0] + h / 2.0, vlo[1] + h / 2.0, vlo[2] + h / 2.0] } else { [(bl[0] + bh[0]) / 2.0, (bl[1] + bh[1]) / 2.0, (bl[2] + bh[2]) / 2.0] };
             boxes.push((centre, size));
             full_flag.push(is_full);
