@@ -298,3 +298,32 @@ def test_cg_needs_one_cell_size_and_auto_falls_back_to_gmres():
         system.solve("fft", preconditioner="ilu")
     with pytest.raises(ValueError, match="krylov"):
         system.solve("fft", krylov="bicgstab")
+
+
+def _jittered_lattice(k, spacing, z0, jitter, seed):
+    g = (np.arange(k) - (k - 1) / 2) * spacing
+    c = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + (0, 0, z0)
+    return c + np.random.default_rng(seed).uniform(-jitter, jitter, c.shape)
+
+
+def test_iteration_counts_stay_flat_for_particles_at_chi_999():
+    # issue 3's flat count for particles (iron bodies: test_potential_form.py). Steel balls:
+    # 0.98 mm spheres on a jittered 1 mm lattice at chi 999 (dense GMRES, block Jacobi):
+    # measured 18 iterations for 216, 512, 1728 and 4096 balls. Separated cubes off any
+    # lattice (0.7 of the spacing, moved by up to 0.15 of it; precorrected FFT + CG): 16-17
+    # from 512 to 8000. Each pair of sizes here must agree within 2 iterations and stay <= 20.
+    magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01,) * 3, polarization=(0, 0, 1.0))
+    counts = []
+    for k in (6, 12):
+        c = _jittered_lattice(k, 1e-3, 0.006 + k * 0.5e-3, 0.02e-3, 1)
+        balls = fx.ElementSet(centers=c, sizes=np.full(len(c), 0.98e-3), chi=999.0, shape="sphere")
+        counts.append(fx.MagneticSystem([magnet], [balls]).solve("dense-gmres", tolerance=1e-8).report["iterations"])
+    assert abs(counts[1] - counts[0]) <= 2 and max(counts) <= 20, counts
+    counts = []
+    for n in (8, 16):
+        h = 0.01 / n
+        c = _jittered_lattice(n, h, 0.015, 0.15 * h, 2)
+        cubes = fx.ElementSet(centers=c, sizes=np.full(len(c), 0.7 * h), chi=999.0)
+        sol = fx.MagneticSystem([magnet], [cubes]).solve("fft", tolerance=1e-8)
+        counts.append(sol.report["iterations"])
+    assert abs(counts[1] - counts[0]) <= 2 and max(counts) <= 20, counts
