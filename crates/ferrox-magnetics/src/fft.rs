@@ -156,6 +156,20 @@ impl Fft3 {
 }
 
 impl Fft3 {
+    /// The spectra of the K components of a kernel table given at every padded grid index,
+    /// pre-scaled by the inverse transform's 1 / (px py pz).
+    fn table_spectra<const K: usize>(&self, table: &[[f64; K]]) -> Vec<Vec<Complex64>> {
+        let scale = 1.0 / table.len() as f64;
+        (0..K)
+            .map(|c| {
+                let mut real: Vec<f64> = table.iter().map(|t| t[c] * scale).collect();
+                let mut spec = vec![Complex64::new(0.0, 0.0); self.spectrum_len()];
+                self.forward(&mut real, &mut spec, [self.p[1], self.p[2]]);
+                spec
+            })
+            .collect()
+    }
+
     /// Three real fields on the (px, py, pz) grid (component `c` written by `fill(c, grid)` into
     /// a zeroed grid, nonzero only in the `live` = (ny, nz) leading rows and planes), each
     /// transformed, multiplied at every frequency `f` by the symmetric 3x3 `k(f)` =
@@ -331,16 +345,7 @@ impl LatticeConvolution {
             })
             .collect();
         let circulant = inv_chi.and_then(|k| CirculantInverse::new(lat.dims, p, &tensors, k));
-        let scale = 1.0 / total as f64;
-        let kernel: Vec<Vec<Complex64>> = (0..6)
-            .map(|c| {
-                let mut real: Vec<f64> = tensors.iter().map(|t| t[c] * scale).collect();
-                let mut spec = vec![Complex64::new(0.0, 0.0); fft.spectrum_len()];
-                fft.forward(&mut real, &mut spec, [p[1], p[2]]);
-                spec
-            })
-            .collect();
-        let kernel = Arc::new(kernel);
+        let kernel = Arc::new(fft.table_spectra(&tensors));
         cache_put(CacheKey::Cuboid(key, None), Cached::Kernel(kernel.clone()));
         if let (Some(k), Some(c)) = (inv_chi, &circulant) {
             cache_put(CacheKey::Cuboid(key, Some(k.to_bits())), Cached::Circulant(c.inv.clone()));
@@ -472,16 +477,7 @@ impl ChargeConvolution {
                 out
             })
             .collect();
-        let scale = 1.0 / total as f64;
-        let kernel: Vec<Vec<Complex64>> = (0..10)
-            .map(|c| {
-                let mut real: Vec<f64> = tables.iter().map(|t| t[c] * scale).collect();
-                let mut spec = vec![Complex64::new(0.0, 0.0); fft.spectrum_len()];
-                fft.forward(&mut real, &mut spec, [p[1], p[2]]);
-                spec
-            })
-            .collect();
-        let kernel = Arc::new(kernel);
+        let kernel = Arc::new(fft.table_spectra(&tables));
         cache_put(CacheKey::Charge(dims), Cached::Kernel(kernel.clone()));
         ChargeConvolution { dims, fft, kernel }
     }
