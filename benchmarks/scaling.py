@@ -1,6 +1,6 @@
 """Scaling of the soft-iron problem (chi 999 cube above a 1 T cube magnet) with the number of
 cells, side by side: ferrox FFT (conjugate gradients on the symmetric form), the same FFT
-operator with restarted GMRES, ferrox dense GMRES, ferrox grouping (the cube given as
+operator with restarted GMRES, ferrox's potential form (`method="potential"`), ferrox dense GMRES, ferrox grouping (the cube given as
 particles, 2 x 2 x 2 per voxel), and magpylib-material-response's FFT + GMRES, each as far as
 it goes within a time cap. One fresh process per point (peak RSS is per process); one run per
 point for the large sizes. Writes benchmarks/results/scaling.{json,md,png}.
@@ -8,6 +8,7 @@ point for the large sizes. Writes benchmarks/results/scaling.{json,md,png}.
     python benchmarks/scaling.py [--cap 300]
     python benchmarks/scaling.py --target-rows   # issue 3's 27k / 64k / 125k rows only
     python benchmarks/scaling.py --sizes 100     # re-run these sizes only, merged into scaling.json
+    python benchmarks/scaling.py --series ferrox:potential   # one series only, merged likewise
 
 `--target-rows`: ferrox FFT (CG), ferrox's potential form (`method="potential"`) and
 magpylib-material-response at 30^3, 40^3 and 50^3 cells, interleaved in one run (ferrox medians of 3 in its process, the peer one run per
@@ -30,6 +31,7 @@ from run_all import peer_python  # noqa: E402
 SERIES = [
     ("ferrox", "fft", [10, 16, 20, 32, 40, 64, 100]),
     ("ferrox", "fft-gmres", [10, 16, 20, 32, 40, 64, 100]),
+    ("ferrox", "potential", [10, 16, 20, 32, 40, 64, 100]),
     ("ferrox", "dense-gmres", [10, 16, 20]),
     ("ferrox", "grouped", [10, 20, 32, 40, 64, 100]),
     ("mmr", "auto", [10, 16, 20, 32, 40, 64]),
@@ -89,14 +91,21 @@ def main():
     ap.add_argument("--target-rows", action="store_true")
     ap.add_argument("--sizes", default=None, help="comma-separated n: re-run only these points of each series "
                     "(skipping a series that already failed at a smaller n) and merge them into scaling.json")
+    ap.add_argument("--series", default=None, help="comma-separated impl:solver (e.g. ferrox:potential): run only "
+                    "these series and merge them into scaling.json")
     a = ap.parse_args()
     peer = peer_python()
     if a.target_rows:
         return target_rows(peer, a.cap)
     only = None if a.sizes is None else {int(s) for s in a.sizes.split(",")}
-    old = json.loads((HERE / "results" / "scaling.json").read_text()) if only else []
-    rows = [r for r in old if r["n"] not in only] if only else []
+    series = None if a.series is None else {tuple(x.split(":")) for x in a.series.split(",")}
+    merge = only is not None or series is not None
+    old = json.loads((HERE / "results" / "scaling.json").read_text()) if merge else []
+    redo = lambda r: (only is None or r["n"] in only) and (series is None or (r["impl"], r["solver"]) in series)  # noqa: E731
+    rows = [r for r in old if not redo(r)] if merge else []
     for impl, solver, ns in SERIES:
+        if series is not None and (impl, solver) not in series:
+            continue
         py = sys.executable if impl == "ferrox" else peer
         failed_below = lambda n: any(r["impl"] == impl and r["solver"] == solver and r["n"] < n and "error" in r for r in rows)  # noqa: E731
         for n in ns:
