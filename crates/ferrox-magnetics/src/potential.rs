@@ -21,7 +21,7 @@
 //! G the Coulomb integrals of unit elements ([`crate::kernels::charge`]). Because an applied
 //! field is curl-free in the body, M of a uniform chi is a gradient and this form loses
 //! nothing against face elements (RT0); it has no near-kernel for CG or GMRES to resolve, which
-//! is why its GMRES count stays at 18-20 from 8^3 to 40^3 cells and chi 999 to 99999, where the
+//! is why its GMRES count stays at 18-20 from 8^3 to 100^3 cells and chi 999 to 99999, where the
 //! cell-constant form's grows like n. The cell's M reported is the mean of its two faces'
 //! fluxes per direction.
 

@@ -35,7 +35,7 @@ pub enum Method {
     /// Bodies of cubic cells on one lattice, any chi >= 0 per cell, in their scalar-potential
     /// form ([`crate::potential`]): unknowns the potential at cells and surface faces, M from
     /// the face fluxes, GMRES scaled by each element's 1 / chi, iterations flat in n and chi
-    /// (18-20 at chi 999-99999 from 8^3 to 40^3 cells; 28-36 for two materials of contrast
+    /// (18-20 at chi 999-99999 from 8^3 to 100^3 cells; 28-36 for two materials of contrast
     /// 100-10^4; docs/benchmarks.md).
     Potential,
 }
