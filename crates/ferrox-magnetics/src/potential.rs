@@ -25,7 +25,7 @@
 //! cell-constant form's grows like n. The cell's M reported is the mean of its two faces'
 //! fluxes per direction.
 
-use crate::elements::Shape;
+use crate::elements::{Shape, MAX_FILL_RATIO};
 use crate::fft::ChargeConvolution;
 use crate::kernels::charge::{element_pair, Element};
 use crate::system::{InteractionSolver, MagneticSystem, SolveOptions, Solved};
@@ -391,10 +391,6 @@ impl LinearOperator for PotentialForm {
 /// equations' (GMRES to `opts.gmres`).
 pub struct PotentialSolver;
 
-/// The bodies' common lattice may hold at most this many times as many cells as they have
-/// elements (bodies far apart would make its FFT grids mostly empty).
-pub const MAX_COMMON_LATTICE_FILL: usize = 8;
-
 impl PotentialSolver {
     /// The bodies' form and each element's cell in it (`usize::MAX` for chi 0), or why the
     /// system has none.
@@ -442,8 +438,9 @@ impl PotentialSolver {
             offsets.push(off);
         }
         let total = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).unwrap_or(usize::MAX);
-        if total > MAX_COMMON_LATTICE_FILL * el.len().max(1) {
-            return refuse(format!("their common lattice of {dims:?} cells is more than {MAX_COMMON_LATTICE_FILL} times their {} elements", el.len()));
+        // the bound of lattice detection: bodies far apart would make the FFT grids mostly empty
+        if total > MAX_FILL_RATIO * el.len().max(1) {
+            return refuse(format!("their common lattice of {dims:?} cells is more than {MAX_FILL_RATIO} times their {} elements", el.len()));
         }
         let mut cell_chi = vec![0.0; total];
         let mut flat = vec![usize::MAX; el.len()];
