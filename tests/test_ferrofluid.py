@@ -12,6 +12,7 @@ from ferrox.cli import main
 from ferrox.config import load_case
 from ferrox.fluidcase import run_fluid_case
 from ferrox.validation.ferrofluid import slab
+from ferrox.validation.reference import aharoni_dz
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_DOME = ["--set", "geometry.container_radius=0.006", "--set", "geometry.depth=0.002",
@@ -61,8 +62,13 @@ def test_surface_pressure_carries_the_magnetic_normal_traction():
     top = (xf[:, 2] > 0.002 - h) & (np.abs(xf[:, 0] - 0.004) < 0.0015) & (np.abs(xf[:, 1] - 0.004) < 0.0015)
     assert srf[top].all()
     mz = m_k[top, 2]
-    # a thin layer in a normal field: M ~ chi H0 / (1 + chi) (the layer's demagnetization)
-    assert mz.mean() == pytest.approx(chi * H0 / (1 + chi), rel=0.1)
+    # the layer's mean against the prism's magnetometric factor (Aharoni 1998, D_z = 0.651 for
+    # 8 x 8 x 2 mm): chi H0 / (1 + chi D_z) is exact to first order in chi, its second-order
+    # term (the spread of the point factor over the prism) small at chi 0.5: measured +0.35 %
+    assert m_k[:, 2].mean() == pytest.approx(chi * H0 / (1 + chi * aharoni_dz(4, 4, 1)), rel=0.01)
+    # the top face's centre lies between the slab value chi H0 / (1 + chi) and the mean (measured
+    # +7.7 % above the slab value, -5.2 % below the mean)
+    assert chi * H0 / (1 + chi) < mz.mean() < m_k[:, 2].mean()
     c = 2 * (1 + chi / 3)
     trac = fx.MU0 * mz ** 2 / 2
     # 2 %: the traction varies by a few % over the face (more toward its edges); D, harmonic,

@@ -4,8 +4,9 @@ cross-checked against:
 
 - the numpy study of the same form (`benchmarks/magnetic_faces.py --soft-iron`, its own
   kernels and scipy's GMRES): the soft-iron cube's mean M_z at n = 4, chi 999;
-- the cell-constant solver (`method="fft"`): the two discretizations converge to one moment
-  from opposite sides, so their gap must shrink with the lattice;
+- the cell-constant solver (`method="fft"`): the two discretizations approach one moment,
+  the potential form above (112.10 against 112.07 kA/m at 64^3), so their gap must shrink with
+  the lattice;
 - the iteration count the form is for: at most 15 GMRES iterations at n = 4, chi 999, with
   no preconditioner (the study's 14), and no growth from 8^3 to 16^3 cells or from chi 999
   to 99999.
@@ -47,7 +48,7 @@ def test_soft_iron_matches_the_numpy_study_in_few_iterations():
 
 def test_the_gap_to_the_cell_constant_solver_closes_with_the_lattice():
     gaps = [potential_mean_mz(n, 999.0)[0] - cell_constant_mean_mz(n, 999.0) for n in (4, 8)]
-    # the study: 3.89 and 1.17 kA/m; from opposite sides (potential above)
+    # the study: 3.89 and 1.17 kA/m, the potential form above at both
     assert gaps[0] > 0 and gaps[1] > 0
     assert gaps[1] < 0.4 * gaps[0]
 

@@ -10,6 +10,8 @@
   polarizations) and magpylib.getFT (force), at equal subdivision.
 """
 
+import math
+
 import magpylib as magpy
 import magpylib_material_response as mmr  # noqa: F401
 import numpy as np
@@ -29,6 +31,12 @@ def test_lone_cell_in_uniform_field(chi, size):
     cell = fx.SoftBlock(center=(0, 0, 0), size=size, chi=chi)
     sol = fx.MagneticSystem(bodies=[cell], applied_H=H0).solve()
     N = cuboid_demag_tensor(np.zeros((1, 3)), size)[0][:3]  # centre factors, diagonal
+    # the centre factors in closed form (half-sides a, b, c; e.g. Aharoni's point function at
+    # the centre): N_zz = (2 / pi) atan(a b / (c sqrt(a^2 + b^2 + c^2))), cyclic for x and y
+    a, b, c = (0.5 * s for s in size)
+    r = math.sqrt(a * a + b * b + c * c)
+    N_ref = [2 / math.pi * math.atan(q1 * q2 / (q0 * r)) for q0, q1, q2 in ((a, b, c), (b, c, a), (c, a, b))]
+    np.testing.assert_allclose(N, N_ref, rtol=1e-13)
     expected = chi * H0 / (1 + N * chi)
     # a 3x3 solve: exact to rounding
     np.testing.assert_allclose(sol.magnetization(cell)[0], expected, rtol=1e-12)
@@ -82,18 +90,19 @@ def test_lu_and_gmres_agree():
     cloud = fx.ElementSet(np.array([[0.02, 0.0, 0.0], [0.0205, 0.0004, 0.0]]), 0.001, 50.0)  # overlapping pair
     system = fx.MagneticSystem(sources=[magnet], bodies=[iron, cloud])
     lu = system.solve("dense-lu")
+    m_lu = lu.magnetization().copy()
     assert system.solve("dense").report["method"] == "DenseLu"  # small: LU
     gm = system.solve("dense-gmres", tolerance=1e-12)
     ff = system.solve("fft", tolerance=1e-12)
     assert lu.report["method"] == "DenseLu" and gm.report["method"] == "DenseGmres" and ff.report["method"] == "Fft"
     assert gm.report["relative_residual"] < 1e-11 and ff.report["relative_residual"] < 1e-11
-    m_lu = lu.magnetization()
     # residual 1e-12 with condition ~chi: agreement ~1e-9 relative (measured 3.5e-12)
     for other in (gm, ff):
         np.testing.assert_allclose(other.magnetization(), m_lu, rtol=0, atol=1e-8 * np.abs(m_lu).max())
-    # each solution is its own snapshot: solving again does not change an earlier result
-    assert not np.array_equal(gm.magnetization(), lu.magnetization())
-    assert np.all(np.isfinite(lu.magnetization(cloud)))
+    # each solution is its own snapshot: the later solves left the first one's values as they
+    # were, bit for bit (and the solves themselves differ in the last bits)
+    assert np.array_equal(lu.magnetization(), m_lu)
+    assert not np.array_equal(gm.magnetization(), m_lu)
 
 
 def test_fft_operator_matches_dense_operator():
@@ -119,10 +128,12 @@ def test_kelvin_force_matches_maxwell_stress():
         diffs.append(abs(Fk[2] / Fm[2] - 1))
         # lateral components vanish by symmetry
         assert abs(Fk[0]) < 1e-9 * abs(Fk[2]) and abs(Fk[1]) < 1e-9 * abs(Fk[2])
-    # The centre-point Kelvin force is a midpoint rule per cell: measured 3.0e-4 (n = 4) and
-    # 5.8e-5 (n = 6); the surface quadrature contributes ~5e-6.
+    # The centre-point Kelvin force against the stress integral of the same solution: measured
+    # 3.0e-4 (n = 4) and 5.8e-5 (n = 6), observed order 4.05 here and 4.0-4.1 on to 16^3
+    # (docs/validation.md), far above the surface quadrature's ~5e-6.
     assert diffs[0] < 5e-4 and diffs[1] < 1e-4
-    assert diffs[1] < diffs[0] / 3
+    order = math.log(diffs[0] / diffs[1]) / math.log(6 / 4)
+    assert 3.5 < order < 4.5, order
 
 
 def _mmr_soft_iron(n):
@@ -164,12 +175,20 @@ def test_soft_iron_matches_magpylib_material_response():
 def test_soft_iron_force_converges_under_refinement():
     magnet = fx.CuboidMagnet(center=(0, 0, 0), size=(0.01, 0.01, 0.01), polarization=(0, 0, 1.0))
     F = []
-    for n in (4, 8):
+    for n in (4, 8, 12):
         iron = fx.SoftBlock(center=(0, 0, 0.015), size=(0.01, 0.01, 0.01), chi=999.0, cells=(n, n, n))
         F.append(fx.MagneticSystem(sources=[magnet], bodies=[iron]).solve().force(iron)[2])
-    # measured: -1.1396 N (4^3), -1.1676 N (8^3), -1.1745 N (12^3): first order, ~1% left at 8^3
-    assert F[0] < 0 and F[1] < F[0]
-    assert abs(F[1] - F[0]) / abs(F[1]) < 0.03
+    # measured -1.1396 / -1.1676 / -1.1745 N: monotone, with the observed order p of
+    # F(n) = F_inf + C n^-p from the three (solved from the ratio of the two differences) 1.54,
+    # the order of a field singular at the cube's edges, not of a smooth one (2); F_inf -1.182 N
+    assert F[0] < 0 and F[2] < F[1] < F[0]
+    r = (F[0] - F[1]) / (F[1] - F[2])
+    ratio = lambda p: (1 - 2**-p) / (2**-p - 3**-p)  # increasing in p
+    lo, hi = 0.5, 3.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ratio(mid) < r else (lo, mid)
+    assert 1.3 < lo < 1.8, lo
 
 
 def test_torque_changes_with_pivot_as_r_cross_f():
@@ -181,7 +200,10 @@ def test_torque_changes_with_pivot_as_r_cross_f():
     f2, t2 = sol.element_forces(iron, about=(0.01, 0.0, 0.0))
     dp = np.array([0, 0, 0.015]) - np.array([0.01, 0.0, 0.0])
     np.testing.assert_allclose(t2.sum(0), t.sum(0) + np.cross(dp, f.sum(0)), rtol=1e-10, atol=1e-15)
-    assert np.linalg.norm(sol.torque(iron, about=(0, 0, 0.015))) > 0
+    # the body's torque is its elements' sum (and not zero: the oblique magnet turns the bar)
+    T = sol.torque(iron, about=(0, 0, 0.015))
+    np.testing.assert_allclose(T, t.sum(0), rtol=1e-12, atol=1e-12 * np.abs(t).sum())
+    assert np.linalg.norm(T) > 1e-3 * np.abs(t).sum()
 
 
 def test_particles_on_a_lattice_use_the_fft_path():

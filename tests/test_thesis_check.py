@@ -22,12 +22,16 @@ def test_hy_along_line_matches_2d_fem():
     fem = thesis_check_fem(y, x=x, h=0.1e-3)
     scale = np.abs(fem).max()
     err = np.abs(hy - fem) / scale
-    # Inside the magnet and in the air both agree to ~1% of the peak |H_y| (measured 0.5%,
-    # docs/validation.md); the residual is the MoM's 150-cell discretization of the iron, the
-    # FEM mesh and box, and the 1 m depth (z leakage) of the 3-D model.
-    assert err.max() < 0.02, err.max()
+    # Inside the magnet and in the air (these points skip the iron itself) the two agree to
+    # 5.5e-4 of the peak |H_y| (measured 2026-12-21 at this FEM mesh; docs/validation.md's table,
+    # on another point set and a finer FEM, has 1.8e-2 at the thesis's 150 cells). The residual
+    # is the MoM's 150-cell discretization of the iron, the FEM mesh and box, and the 1 m depth
+    # (z leakage) of the 3-D model; the bound is 2e-3, a few times the FEM's own ~4e-4 (below).
+    assert err.max() < 2e-3, err.max()
     inside = (y > -1e-3) & (y < 0)
-    # Inside the magnet the two agree to 2e-4 (measured: MoM -679427 A/m, FEM -679323 A/m on
-    # its fine mesh). The thesis saw FEM slightly larger there and ascribed it to z leakage;
-    # at 1 m depth that leakage is below this agreement, so it is not resolved here.
+    # Inside the magnet the two agree to 1.3e-4 here (MoM -679523 A/m, FEM -679611). Between
+    # this mesh and point set and those of docs/validation.md (FEM -679323, MoM -679427) the FEM
+    # moves by 4e-4 and the MoM by 1.4e-4, so 1e-3 is 2.5x the reference's own spread. The
+    # thesis saw FEM slightly larger there and ascribed it to z leakage; at 1 m depth that
+    # leakage is below this agreement, so it is not resolved here.
     assert np.mean(hy[inside]) == pytest.approx(np.mean(fem[inside]), rel=1e-3)

@@ -1,6 +1,6 @@
 //! Analytic checks of the DEM engine (fast versions; docs/validation.md has the full figures).
 
-use ferrox_core::vec3::{dot, norm, sub, Vec3};
+use ferrox_core::vec3::{norm, sub, Vec3};
 use ferrox_dem::{ContactModel, Particles, Simulation, Wall};
 
 const R: f64 = 0.25e-3; // 0.5 mm steel ball
@@ -246,7 +246,6 @@ fn newton_third_law_and_thread_count_independence() {
     let p1 = mom(&s);
     let scale_p = s.particles.len() as f64 * mass() * 0.2;
     assert!(norm(sub(p1, p0)) < 1e-13 * scale_p, "momentum changed by {:?}", sub(p1, p0));
-    let _ = dot(p0, p1);
 }
 
 #[test]

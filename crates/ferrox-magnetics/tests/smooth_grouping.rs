@@ -1,6 +1,7 @@
 //! Smooth grouping (`GroupingFill::Smooth`): continuous in the particle positions where
-//! binning jumps, and as accurate as binning against the ungrouped solve of the thesis's
-//! droplet (Tables 2.1/2.2), with a mean magnetization closer to it.
+//! binning jumps, and against the ungrouped solve of the thesis's droplet (Tables 2.1/2.2) a
+//! D_M within 2x of binning's (1.5x / 1.4x at 1 / 1.5 mm voxels, 0.75x at 2 mm) with a mean
+//! magnetization closer to it.
 
 use ferrox_magnetics::grouping::{d_m, GroupingFill, GroupingOptions};
 use ferrox_magnetics::{CuboidMagnet, Elements, MagneticSystem, Method, Shape, SolveOptions, Source};
@@ -102,6 +103,8 @@ fn smooth_grouping_matches_the_ungrouped_droplet() {
         // measured (2026-12-18): D_M 5.3e-4 / 7.5e-4 / 9.7e-4 (binning 3.5e-4 / 5.5e-4 /
         // 1.3e-3); mean M_z 2e-4 / 6e-5 / 4e-4 off (binning 4e-3 / 7e-3 / 1.7e-2)
         assert!(ds < 1.5e-3, "D_M {ds:.2e} at voxel {voxel}");
+        // the same order as binning's: within 2x (measured 1.51x / 1.36x / 0.75x)
+        assert!(ds < 2.0 * db, "D_M {ds:.2e} against binning's {db:.2e} at voxel {voxel}");
         assert!(rel(&smooth) < 1e-3, "mean M_z off by {:.2e} at voxel {voxel}", rel(&smooth));
         assert!(rel(&smooth) < rel(&bin), "smooth mean M_z not closer than binning at voxel {voxel}");
     }
