@@ -103,7 +103,10 @@ def test_one_element_sphere_against_converged_high_resolution_mom():
         hi.append(F.sum(axis=0)[2])
     converged = hi[1] + (hi[1] - hi[0]) / 3
     one = pair_force(chi, d).forces[0, 2]
-    assert one == pytest.approx(converged, rel=0.05)
+    # the model's deficit itself, -2.38 % (measured), asserted to +-0.5 point: the converged
+    # value is known to ~0.2 % (extrapolating from 16 and 32 cells instead moves it by 0.19 %),
+    # so a change of the one-element model by a fifth of its error fails
+    assert one / converged - 1 == pytest.approx(-0.0238, abs=0.005)
 
 
 def test_permanent_sphere_turns_to_the_field_with_the_analytic_torque():
@@ -122,11 +125,15 @@ def test_permanent_sphere_turns_to_the_field_with_the_analytic_torque():
     sim = fx.DEMSimulation(sp, c, gravity=(0, 0, 0), dt=T / 2000, magnetics=mag)
     sim._sim.set_orientations(np.array([q]))
     sim.run(1)
-    # torque at the start: mu0 V M x H0 = V J B0 / mu0 * sin(theta) (towards the field: -z)
+    # torque at the start: mu0 V M x H0 = V J B0 / mu0 * sin(theta) (towards the field: -z),
+    # read after the first step, which has turned the sphere by (omega0 dt)^2 / 2 = 4.9e-6 of
+    # theta (measured -4.86e-6): 2e-5 is 4x that
     tz = sim.torques[0, 2]
-    assert tz == pytest.approx(-Vp * J * B0 / MU0 * math.sin(th0), rel=1e-4)
-    # it swings through the field direction a quarter period later (10 deg amplitude: the
-    # pendulum's period is longer by 1 + th0^2 / 16 = 0.2 %)
+    assert tz == pytest.approx(-Vp * J * B0 / MU0 * math.sin(th0), rel=2e-5)
+    # it swings through the field direction a quarter period later; at 10 deg amplitude the
+    # pendulum's period is longer by 1 + th0^2 / 16 (+0.19 %; the series' next term, 11 th0^4 /
+    # 3072, is 3e-6). The crossing, interpolated between steps, within 1e-4 of that (measured
+    # 2.9e-6): a tenth of the correction, so the harmonic period would fail
     angle = []
     for _ in range(700):
         sim.run(1)
@@ -134,8 +141,10 @@ def test_permanent_sphere_turns_to_the_field_with_the_analytic_torque():
         angle.append(math.atan2(My, Mx))
     angle = np.array(angle)
     k = int(np.argmax(angle < 0))
-    t_cross = (k + 2) * sim.dt
-    assert t_cross == pytest.approx(T / 4 * (1 + th0**2 / 16), rel=0.01)
+    # angle[k] is the state after k + 2 steps
+    t_cross = (k + 1 + angle[k - 1] / (angle[k - 1] - angle[k])) * sim.dt
+    assert t_cross == pytest.approx(T / 4 * (1 + th0**2 / 16), rel=1e-4)
+    assert abs(t_cross / (T / 4) - 1) > 1e-3
 
 
 def test_magnetics_input_is_checked():

@@ -31,7 +31,8 @@ def test_total_force_against_the_reaction_on_the_magnet():
     # each element in the field of all others: the reference to quadrature accuracy
     assert c["elementwise"][2] / ref == pytest.approx(1.0, abs=1e-3)
     # the Kelvin density + normal traction as the projection sees the body (to half a spacing
-    # beyond the outer particles): first order in the spacing, +8 % at 4 layers
+    # beyond the outer particles): +8.3 % at 4 layers, converging at an observed order of ~0.6
+    # (crates/ferrox-coupling/tests/ferrofluid.rs, docs/validation.md)
     fluid = (c["kelvin_volume"] + c["kelvin_half_layer"] + c["kelvin_traction"])[2]
     assert abs(fluid / ref - 1) < 0.10
     # the thesis's grad(M . H_i): about twice the reference (2 (1 + chi/3) x the Kelvin density)

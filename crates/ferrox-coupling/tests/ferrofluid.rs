@@ -62,13 +62,16 @@ fn kelvin_force_plus_traction_is_the_reaction_on_the_magnet() {
         // each element in the field of all the others (analytic gradient): the reference to
         // quadrature accuracy (16 x 16 Gauss points per face, 3 mm away)
         assert!((c.elementwise[2] / r - 1.0).abs() < 1e-3, "element-wise {}", c.elementwise[2] / r);
-        // the continuum Kelvin density + traction: the surface is resolved to first order in
-        // the spacing (the surface layer's magnetization, the one-sided gradient there)
+        // the continuum Kelvin density + traction: measured +8.27 % / +5.66 % (and +3.71 % at
+        // 0.25 mm, too slow for the suite: docs/validation.md); the tolerance 1.2x that
         assert!((fluid / r - 1.0).abs() < tol, "kelvin {} (tolerance {tol})", fluid / r);
         err.push((fluid / r - 1.0).abs());
         // the thesis's grad(M . H_i) is 2 (1 + chi/3) times the Kelvin density inside and
         // lacks the traction: far from the reference at any resolution
         assert!(c.thesis[2] / r > 1.5, "thesis {}", c.thesis[2] / r);
     }
-    assert!(err[1] < err[0], "the Kelvin total converges: {err:?}");
+    // it converges, at an observed order of 0.55 here (0.61 from 0.5 to 0.25 mm): slower than
+    // first order (the slab's edges and corners)
+    let order = (err[0] / err[1]).log2();
+    assert!(order > 0.4 && order < 1.0, "observed order {order} ({err:?})");
 }
