@@ -55,8 +55,14 @@ def test_saturated_spheres_attract_as_dipoles_of_the_saturation_moment():
         mag = fx.PowderMagnetics(applied_B=(0, 0, 5.0), chi=999.0, saturation=Js, saturation_mode=mode)
         sim = fx.DEMSimulation(sp, fx.LinearSpringDashpot(800.0, 0.6, 0.5), gravity=(0, 0, 0), dt=1e-6, magnetics=mag)
         sim.run(1)
-        assert sim.polarization[:, 2] == pytest.approx([Js, Js], rel=1e-6)
-        assert sim.forces[0, 2] == pytest.approx(3 * MU0 * m * m / (2 * math.pi * d**4), rel=1e-5)
+        # the force between uniformly magnetized spheres is exactly the dipoles' (the field of
+        # each is dipolar outside it, and its harmonic field averages over the other to its
+        # centre value). The secant iteration stops once no chi moves by 1e-6 of itself
+        # (crates/ferrox-coupling/src/powder.rs): measured |J| 6.3e-7 off, the force (~m^2)
+        # twice that; the cap is exact to rounding
+        tol = 1e-6 if mode == "secant" else 1e-13
+        assert sim.polarization[:, 2] == pytest.approx([Js, Js], rel=tol)
+        assert sim.forces[0, 2] == pytest.approx(3 * MU0 * m * m / (2 * math.pi * d**4), rel=2.5 * tol)
     # in a weak field it stays linear
     lin = pair_force(999.0, d).forces[0, 2]
     sp2 = fx.Spheres([[0, 0, 0], [0, 0, d]], R, 7780.0, fixed_translation=True)

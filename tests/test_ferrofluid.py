@@ -35,8 +35,13 @@ def test_total_force_against_the_reaction_on_the_magnet():
     # (crates/ferrox-coupling/tests/ferrofluid.rs, docs/validation.md)
     fluid = (c["kelvin_volume"] + c["kelvin_half_layer"] + c["kelvin_traction"])[2]
     assert abs(fluid / ref - 1) < 0.10
-    # the thesis's grad(M . H_i): about twice the reference (2 (1 + chi/3) x the Kelvin density)
-    assert c["thesis"][2] / ref > 1.5
+    # the thesis's grad(M . H_i) = grad(mu0 |M|^2 (1/chi + 1/3)) is 2 (1 + chi/3) times the
+    # Kelvin density's grad(mu0 |M|^2 / (2 chi)) through the same fit, with no traction: that
+    # factor times the Kelvin volume terms to rounding (measured 9e-16), 2.19x the reference
+    chi = 0.5
+    kelvin_inside = (c["kelvin_volume"] + c["kelvin_half_layer"])[2]
+    assert c["thesis"][2] == pytest.approx(2 * (1 + chi / 3) * kelvin_inside, rel=1e-12)
+    assert c["thesis"][2] / ref > 2.0
 
 
 def test_surface_pressure_carries_the_magnetic_normal_traction():

@@ -52,8 +52,10 @@ def test_droplet_laplace_pressure():
     sim.run(steps=1)
     r_eq = (3 * len(d) / (4 * np.pi)) ** (1 / 3) * h
     p_in = sim.pressure[~sim.surface].mean()
-    # Young-Laplace 2 gamma / R; 5 % is the tolerance (measured +1.6 % at R = 8 h)
+    # Young-Laplace 2 gamma / R; 5 % is the tolerance (measured +1.6 % at R = 8 h when
+    # written, +0.56 % on 2026-12-21)
     assert abs(p_in / (2 * 0.07 / r_eq) - 1) < 0.05
+    # the mean surface curvature that makes that jump, 2 / R to the same 5 % (measured +0.56 %)
     kappa = sim.curvature[sim.surface]
     assert abs(kappa.mean() * r_eq / 2 - 1) < 0.05
 

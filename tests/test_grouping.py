@@ -24,6 +24,8 @@ def test_d_m_basic_properties(rng):
     assert fx.d_m(a, -a) == pytest.approx(2.0)
     b = rng.normal(size=(100000, 3))
     c = rng.normal(size=(100000, 3))
+    # flattened, 3 x 10^5 independent samples: the sample correlation's standard deviation is
+    # 1 / sqrt(3e5) = 0.0018, so 0.02 is 11 sigma (a check of the normalization, not of luck)
     assert abs(fx.d_m(b, c) - 1.0) < 0.02
     with pytest.raises(ValueError):
         fx.d_m(a, a[:10])
@@ -73,10 +75,12 @@ def test_partly_filled_voxels_keep_the_moment():
     moment_ref = ref.magnetization(slab).sum(0)[2]
     moment_g = g.magnetization(slab).sum(0)[2]
     # bounding-box rule: measured -0.36% when written (2026-12-12), +0.94% on 2026-12-18 (the
-    # interpolation's later fallbacks and snapping; the tolerance is unchanged). A voxel-sized element with a halved susceptibility
-    # (plain volume fraction) gave +5.5% here: it spreads the top layer's material over the
-    # whole voxel, and in a normal field its material magnetization rises by
-    # (1 + chi)/(1 + chi/2) = 1.2
+    # interpolation's later fallbacks and snapping; the tolerance is unchanged). A voxel-sized
+    # element with a halved susceptibility (plain volume fraction) gave +5.5% here: it spreads
+    # the top layer's material over the whole voxel, and in a normal field its material
+    # magnetization rises by (1 + chi)/(1 + chi/2) = 1.2. The bound, 1 %, is what the rule is
+    # for: under a fifth of that alternative's error. It is a model's error, not a convergence,
+    # and now sits at 94 % of the bound: a change that moves it further fails here on purpose.
     assert moment_g == pytest.approx(moment_ref, rel=1e-2)
 
 

@@ -91,5 +91,6 @@ def test_field_gradient_matches_finite_differences(rng):
         e = np.zeros(3)
         e[k] = h
         fd = (sol.H(pts + e) - sol.H(pts - e)) / (2 * h)
-        # central differences: O(h^2) truncation ~1e-7 relative at these distances
-        np.testing.assert_allclose(G[:, :, k], fd, rtol=1e-5, atol=1e-5 * np.abs(G).max())
+        # central differences: O(h^2) truncation ~1e-7 relative at these distances (measured
+        # at most 3.5e-8 of the largest entry, 2026-12-21); round-off eps |H| / h is ~1e-12
+        np.testing.assert_allclose(G[:, :, k], fd, rtol=1e-6, atol=1e-6 * np.abs(G).max())

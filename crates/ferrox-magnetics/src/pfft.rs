@@ -497,7 +497,9 @@ pub(crate) mod tests {
             errs.push(rel_err(&h, &exact));
         }
         eprintln!("pfft errors {errs:?}");
-        assert!(errs[0] < 5e-3 && errs[1] < 1e-5 && errs[1] < errs[0] / 100.0, "{errs:?}");
+        // the data are fixed, so the bounds are 2-2.5x the measured errors, and the fall from
+        // the default to the finer stencil and grid (1600x measured) must exceed 100x
+        assert!(errs[0] < 2e-3 && errs[1] < 1.5e-6 && errs[1] < errs[0] / 100.0, "{errs:?}");
     }
 
     #[test]
