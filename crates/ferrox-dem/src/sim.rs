@@ -506,6 +506,11 @@ impl Simulation {
             .zip(f_blocks)
             .zip(t_blocks)
             .enumerate()
+            // one task per block: rayon's adaptive split would hand each of two threads runs of
+            // four blocks (a quarter of the pass), which the other cannot take when it is done
+            // early; a block is a sixteenth (pair pass busy 89 % -> 92-93 % of two threads' time,
+            // docs/benchmarks.md). Which thread takes a block does not change its result.
+            .with_max_len(1)
             .map(|(b, ((((shear, act), wsh), fo), to))| {
                 let blk = Block { i0: poffs[b], i1: poffs[b + 1], e0: eoffs[b], shear, act, wsh, fo, to };
                 pair_block(&ctx, blk)
