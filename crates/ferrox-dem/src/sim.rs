@@ -34,10 +34,13 @@ const NO_SLOT: u32 = u32::MAX;
 /// Particles per parallel block: a function of the particle count alone (never of the thread
 /// count), so that partial sums combine in the same order with any number of threads. Pairs
 /// within a block are summed into both particles at once; only pairs across blocks go
-/// through slots and the gather, so blocks are made large: 1/16 of the particles (enough
-/// blocks to share among threads), at least 512.
+/// through slots and the gather, so blocks are made large: 1/32 of the particles, at least
+/// 512. The pass ends when its last block does, so a block is also the idle tail one thread
+/// may wait at the end of each pass: with 1/16, about half a block (0.6-0.7 ms of a 1e5 bed's
+/// ~11 ms step on two threads), with 1/32 0.3-0.4 ms, for no measured cost on one thread
+/// (docs/benchmarks.md).
 fn block_size(n: usize) -> usize {
-    n.div_ceil(16).max(512)
+    n.div_ceil(32).max(512)
 }
 
 /// Particles per task of the per-particle passes (kick-drift, gather): enough to amortize a
@@ -507,9 +510,8 @@ impl Simulation {
             .zip(t_blocks)
             .enumerate()
             // one task per block: rayon's adaptive split would hand each of two threads runs of
-            // four blocks (a quarter of the pass), which the other cannot take when it is done
-            // early; a block is a sixteenth (pair pass busy 89 % -> 92-93 % of two threads' time,
-            // docs/benchmarks.md). Which thread takes a block does not change its result.
+            // several blocks, which the other cannot take when it is done early. Which thread
+            // takes a block does not change its result.
             .with_max_len(1)
             .map(|(b, ((((shear, act), wsh), fo), to))| {
                 let blk = Block { i0: poffs[b], i1: poffs[b + 1], e0: eoffs[b], shear, act, wsh, fo, to };
@@ -548,6 +550,10 @@ impl Simulation {
                 .zip(self.near.par_chunks_mut(CHUNK))
                 .zip(self.motion.par_chunks_mut(CHUNK))
                 .enumerate()
+                // tasks of at most two chunks, for the same reason as the pair pass's blocks:
+                // the adaptive split's runs of ~24 chunks left one thread 0.3-0.4 ms idle at
+                // the pass's end, two chunks leave 0.04-0.07 ms (the reduction is exact)
+                .with_max_len(2)
                 .map(|(c, (((((((f, t), x), v), w), q), ne), mo))| {
                     gather_drift_best(&inp, &dr, GatherDriftChunk { f, t, d: DriftChunk { i0: c * CHUNK, x, v, w, q, ne, mo } })
                 })
