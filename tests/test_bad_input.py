@@ -144,6 +144,33 @@ def test_bad_points_and_methods():
         sys.solve("magic")
     with pytest.raises(ValueError, match="tolerance"):
         sys.solve("dense-gmres", tolerance=0.0)
+    # counts are whole numbers >= 1, named (not an OverflowError from the binding)
+    for kw, field in ((dict(restart=-5), "restart"), (dict(max_iterations=-1), "max_iterations"),
+                      (dict(restart=2.5), "restart"), (dict(max_iterations=True), "max_iterations")):
+        with pytest.raises(ValueError, match=field):
+            sys.solve("dense-gmres", **kw)
+    with pytest.raises(ValueError, match="inner"):
+        fx.MagneticSystem(bodies=[fx.ElementSet(np.zeros((1, 3)), 1e-3, 1.0)], applied_H=(0, 0, 1.0)).solve(
+            "grouped", voxel=5e-3, inner="bogus")
+
+
+def test_dem_arguments_are_named():
+    X = np.array([[0, 0, 0.001], [0, 0, 0.003]])
+    with pytest.raises(ValueError, match="fixed_translation"):
+        fx.Spheres(X, 0.5e-3, 7800.0, fixed_translation="no")  # np.asarray("no", bool) is True
+    with pytest.raises(ValueError, match="radii"):
+        fx.Spheres(X, "big", 7800.0)
+    with pytest.raises(ValueError, match="material"):
+        fx.Spheres(X, 0.5e-3, 7800.0, material=1.5)
+    sp = fx.Spheres(X, 0.5e-3, 7800.0, fixed_translation=[True, False])
+    assert sp.fixed_translation.tolist() == [True, False]
+    sim = fx.DEMSimulation(sp, fx.LinearSpringDashpot(800.0, 0.6, 0.5), walls=[fx.PlaneWall((0, 0, 0), (0, 0, 1))], dt=1e-6)
+    with pytest.raises(ValueError, match="steps"):
+        sim.run(1.5)
+    with pytest.raises(ValueError, match="wall"):
+        sim.wall_force(99)
+    with pytest.raises(ValueError, match="wall"):
+        sim.compress(5, speed=0.01, until_force=1.0, max_steps=10)
 
 
 def test_solver_that_cannot_converge_says_so():

@@ -52,12 +52,44 @@ def test_field_case_file_with_override(tmp_path):
     ("magnets.0.size=[0.01, -1, 0.01]", "magnets.0.size"),
     ("solver.method='fast'", "solver.method"),
     ("blocks.0.colour=2", "blocks.0.colour"),
+    # names become file names in the run folder: no path, no hidden file
+    ("lines.0.name='../../escape'", "lines.0.name"),
+    ("planes.0.name='a/b'", "planes.0.name"),
+    # plot components and grids are checked up front, not after the solve
+    ("lines.0.plot=['Bq']", "lines.0.plot"),
+    ("planes.0.plot='Q'", "planes.0.plot"),
+    ("planes.0.shape=[0, 5]", "planes.0.shape"),
+    ("planes.0.v=[0, 0, 0]", "planes.0"),
+    # a boolean is not a number
+    ("solver.tolerance=true", "solver.tolerance"),
+    ("magnets.0.size=[0.01, true, 0.01]", "magnets.0.size"),
 ])
 def test_bad_case_values_are_named(tmp_path, override, message):
     r = ferrox("field", str(ROOT / "cases" / "soft_iron.toml"), "--out", str(tmp_path / "bad"), "--set", override)
     assert r.returncode == 2
     assert message in r.stderr, r.stderr
     assert not (tmp_path / "bad").exists()  # refused before any work
+
+
+def test_line_names_must_differ(tmp_path):
+    case = (ROOT / "cases" / "soft_iron.toml").read_text()
+    lines = case[case.index("[[lines]]"):case.index("[[planes]]")]
+    (tmp_path / "case.toml").write_text(case + "\n" + lines)
+    r = ferrox("field", str(tmp_path / "case.toml"), "--out", str(tmp_path / "bad"))
+    assert r.returncode == 2
+    assert "more than once" in r.stderr and "axis" in r.stderr, r.stderr
+    assert not (tmp_path / "bad").exists()
+
+
+def test_paths_that_are_not_case_files_or_folders_are_refused(tmp_path):
+    (tmp_path / "file").write_text("x")
+    r = ferrox("run", str(ROOT / "cases" / "soft_iron.toml"), "--out", str(tmp_path / "file"))
+    assert r.returncode == 2 and "--out" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    r = ferrox("run", str(tmp_path))
+    assert r.returncode == 2 and "not a file" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    (tmp_path / "bin.toml").write_bytes(b"\xff\xfe\x00 title = 1")
+    r = ferrox("run", str(tmp_path / "bin.toml"))
+    assert r.returncode == 2 and "UTF-8" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_overlap_in_case_file_is_refused(tmp_path):

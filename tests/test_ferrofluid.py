@@ -138,12 +138,24 @@ def test_voxel_below_spacing_is_refused():
     ("magnetics.force='maxwell'", "force"),
     ("magnetics=null", "magnetics"),
     ("magnetics.partial_near=5", "partial_near"),
+    ("magnetics.magnets.0.direction=[0, 0, 0]", "direction"),
 ])
 def test_bad_dome_case_is_refused_before_work(tmp_path, capsys, override, field):
     out = tmp_path / "bad"
     assert main(["run", "ferrofluid_dome_coarse", "--out", str(out), "--set", override]) == 2
     assert field in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_magnet_inside_the_fluid_is_refused_before_the_run_folder(tmp_path):
+    import tomllib
+    data = tomllib.loads((ROOT / "cases" / "ferrofluid_dome_coarse.toml").read_text())
+    del data["magnetics"]["magnet_gap"]
+    data["magnetics"]["magnets"][0]["center"] = [0.0, 0.0, 0.002]  # in the 5 mm layer
+    case = load_case(data)
+    with pytest.raises(ValueError, match=r"magnetics\.magnets\[0\].*overlaps"):
+        run_fluid_case(case, tmp_path / "bad", echo=lambda m: None)
+    assert not (tmp_path / "bad").exists()
 
 
 HELD = [a for a in SMALL_DOME if a != "--set" and not a.startswith("run.")] + [

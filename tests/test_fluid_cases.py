@@ -70,6 +70,29 @@ def test_resume_continues_bit_for_bit(tmp_path):
     assert np.array_equal(a.point_data["pressure_Pa"], b.point_data["pressure_Pa"])
 
 
+def test_a_damaged_checkpoint_is_refused_by_name(tmp_path, capsys):
+    from ferrox.config import load_case
+    from ferrox.fluidcase import run_fluid_case
+    case = load_case(ROOT / "cases" / "dam_break.toml", ["run.t_end=0.02", "run.output_every=0.005",
+                                                         "run.checkpoint_every=5"])
+    run_fluid_case(case, tmp_path, echo=lambda m: None, stop_after=5)
+    ck = tmp_path / "checkpoint.npz"
+    data = ck.read_bytes()
+    for damaged in (data[: len(data) // 2], b"", b"not a checkpoint"):
+        ck.write_bytes(damaged)
+        assert main(["resume", str(tmp_path)]) == 2
+        err = capsys.readouterr().err
+        assert "invalid checkpoint" in err and str(ck) in err and "Traceback" not in err, err
+
+
+def test_fixed_step_longer_than_the_run_is_refused(tmp_path, capsys):
+    assert main(["run", "dam_break", "--out", str(tmp_path / "bad"), "--set", "run.t_end=0.004",
+                 "--set", "run.dt=0.5"]) == 2
+    assert "run" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    assert main(["run", "dam_break", "--out", str(tmp_path / "bad"), "--set", "run.dt=true"]) == 2
+    assert "run.dt" in capsys.readouterr().err
+
+
 def test_progress_lines_do_not_change_the_run(tmp_path, monkeypatch):
     # progress lines come every PROGRESS_SECONDS of wall time, the steps run in chunks sized
     # to that; with a tiny interval (a chunk of one step, a line after each) the run is the

@@ -76,6 +76,18 @@ def test_powder_case_errors_name_the_field(tmp_path):
     with pytest.raises(CaseError, match="particles.count"):
         load_case(ROOT / "cases" / "bonded_magnet.toml", ["particles.count=0"])
     assert main(["run", str(ROOT / "cases" / "steel_balls.toml"), "--set", "run.dt=-1", "--out", str(tmp_path / "x")]) == 2
+    # values checked in the schema, before the bed is prepared (these used to fail only after
+    # it, or after a whole run)
+    with pytest.raises(CaseError, match="sweep.friction"):
+        load_case(ROOT / "cases" / "bonded_magnet.toml", ["sweep.friction=[0.5, -1.0]"])
+    with pytest.raises(CaseError, match="direction"):
+        load_case(ROOT / "cases" / "steel_balls.toml", ["magnets.0.direction=[0, 0, 0]"])
+    with pytest.raises(CaseError, match="surface_map.shape"):
+        load_case(ROOT / "cases" / "bonded_magnet.toml", ["surface_map.shape=[0, -3]"])
+    with pytest.raises(CaseError, match="views_at"):
+        load_case(ROOT / "cases" / "steel_balls.toml", ["run.views_at=[-1, 0.01]"])
+    with pytest.raises(CaseError, match="particles.count"):
+        load_case(ROOT / "cases" / "steel_balls.toml", ["particles.count=true"])
 
 
 def test_resume_continues_bit_for_bit(tmp_path):

@@ -39,6 +39,18 @@ def scalar(name: str, value, *, lo: float | None = None, hi: float | None = None
     return v
 
 
+def count(name: str, value, *, lo: int = 0) -> int:
+    """A whole number >= ``lo`` (an iteration count, a number of steps): a float with a
+    fraction, a bool or a string is refused, not truncated."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"invalid {name} = {value!r}: expected a whole number >= {lo}")
+    if not np.isfinite(value) or value != int(value):
+        raise ValueError(f"invalid {name} = {value!r}: expected a whole number >= {lo}")
+    if int(value) < lo:
+        raise ValueError(f"invalid {name} = {value!r}: must be >= {lo}")
+    return int(value)
+
+
 def points(name: str, value) -> tuple[np.ndarray, bool]:
     """(n, 3) float64 array and whether the input was a single point."""
     try:

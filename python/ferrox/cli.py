@@ -19,7 +19,9 @@ def _cmd_field(args) -> int:
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else Path("runs") / Path(args.case).stem
+    out = _out_dir(args, Path("runs") / Path(args.case).stem)
+    if out is None:
+        return 2
     try:
         run = run_field_case(case, out)
     except ValueError as e:
@@ -44,7 +46,9 @@ def _cmd_run(args) -> int:
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else Path("runs") / Path(source).stem
+    out = _out_dir(args, Path("runs") / Path(source).stem)
+    if out is None:
+        return 2
 
     def go():
         if case.kind == "powder":
@@ -91,7 +95,9 @@ def _cmd_sweep(args) -> int:
     if args.workers is not None and args.workers < 1:
         print(f"error: invalid --workers = {args.workers}: at least 1", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else Path("runs") / Path(args.study).stem
+    out = _out_dir(args, Path("runs") / Path(args.study).stem)
+    if out is None:
+        return 2
     result = {}
     rc = _guarded(lambda: result.update(run_sweep(study, out, scheduler=args.scheduler, workers=args.workers)))
     bad = [n for n, st in result.get("status", {}).items() if st != "complete"]
@@ -101,14 +107,28 @@ def _cmd_sweep(args) -> int:
     return rc
 
 
+def _out_dir(args, default: Path) -> Path | None:
+    """The run folder of ``--out`` (or ``default``); None, with the message printed, when it
+    names something that is not a folder."""
+    out = Path(args.out) if getattr(args, "out", None) else default
+    if out.exists() and not out.is_dir():
+        print(f"error: invalid --out = {str(out)!r}: it exists and is not a folder", file=sys.stderr)
+        return None
+    return out
+
+
 def _guarded(fn) -> int:
     """Runs ``fn``; bad input exits 2, a run that stopped (unstable, not converged) exits 3,
-    each with its message."""
+    each with its message. A folder or file that cannot be written (a run folder's path
+    through a file, no permission) is bad input too."""
     from . import SolverError
     try:
         fn()
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: {e.strerror or e} ({e.filename or ''})", file=sys.stderr)
         return 2
     except SolverError as e:
         print(f"error: the run stopped: {e}", file=sys.stderr)

@@ -19,12 +19,31 @@ def _all_positive(v: list[float]) -> list[float]:
     return v
 
 
+def _grid_shape(v: list[int]) -> list[int]:
+    if any(x < 2 for x in v):
+        raise ValueError(f"a grid needs at least 2 points along each edge, got {v}")
+    return v
+
+
+def _file_name(v: str) -> str:
+    # a line's or plane's name becomes part of its output files' names in the run folder
+    if not v or v.startswith(".") or not all(c.isalnum() or c in "_-." for c in v):
+        raise ValueError(f"{v!r} is not usable in a file name: letters, digits, '_', '-' and '.' only, not starting with '.'")
+    return v
+
+
+# components a line or plane can plot (the field case's outputs)
+PLOT_COMPONENTS = ("Bx", "By", "Bz", "Hx", "Hy", "Hz", "|B|", "|H|")
+Component = Literal["Bx", "By", "Bz", "Hx", "Hy", "Hz", "|B|", "|H|"]
+
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Size3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_all_positive)]
+GridShape = Annotated[list[int], Field(min_length=2, max_length=2), AfterValidator(_grid_shape)]
+FileName = Annotated[str, AfterValidator(_file_name)]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class MagnetSpec(_Strict):
@@ -45,6 +64,8 @@ class MagnetSpec(_Strict):
             raise ValueError("give exactly one of polarization, remanence or coercivity")
         if (self.remanence is not None or self.coercivity is not None) and self.direction is None:
             raise ValueError("remanence/coercivity need a direction")
+        if self.direction is not None and not any(self.direction):
+            raise ValueError(f"direction = {self.direction}: must be a non-zero vector")
         return self
 
 
@@ -112,21 +133,35 @@ class ElementSetSpec(_Strict):
 
 
 class LineSpec(_Strict):
-    name: str
+    name: FileName
     start: Vec3 = Field(description="[m]")
     end: Vec3 = Field(description="[m]")
     points: int = Field(201, ge=2, le=10_000_000)
-    plot: list[str] = Field(default_factory=lambda: ["Hx", "Hy", "Hz"],
-                            description="components to plot: Bx, By, Bz, Hx, Hy, Hz, |B|, |H|")
+    plot: list[Component] = Field(default_factory=lambda: ["Hx", "Hy", "Hz"],
+                                  description="components to plot: Bx, By, Bz, Hx, Hy, Hz, |B|, |H|")
+
+    @model_validator(mode="after")
+    def _a_line(self):
+        if self.start == self.end:
+            raise ValueError(f"start = end = {self.start}: a line needs two distinct ends")
+        return self
 
 
 class PlaneSpec(_Strict):
-    name: str
+    name: FileName
     origin: Vec3 = Field(description="a corner of the plane [m]")
     u: Vec3 = Field(description="first edge vector [m]")
     v: Vec3 = Field(description="second edge vector [m]")
-    shape: list[int] = Field(default_factory=lambda: [81, 81], min_length=2, max_length=2)
-    plot: str = Field("|B|", description="component to map: Bx, By, Bz, Hx, Hy, Hz, |B|, |H|")
+    shape: GridShape = Field(default_factory=lambda: [81, 81], description="points along u and v")
+    plot: Component = Field("|B|", description="component to map: Bx, By, Bz, Hx, Hy, Hz, |B|, |H|")
+
+    @model_validator(mode="after")
+    def _a_plane(self):
+        a, b = self.u, self.v
+        cross = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+        if not any(cross):
+            raise ValueError(f"u = {a} and v = {b} span no plane: they must be non-zero and not parallel")
+        return self
 
 
 class SolverSpec(_Strict):
@@ -155,6 +190,11 @@ class FieldCase(_Strict):
     def _something(self):
         if not (self.magnets or self.conductors or self.coils or self.blocks or self.element_sets or any(self.applied_H)):
             raise ValueError("the case has no magnets, conductors, coils, blocks or applied field")
+        for what, items in (("lines", self.lines), ("planes", self.planes)):
+            names = [x.name for x in items]
+            dup = sorted({n for n in names if names.count(n) > 1})
+            if dup:
+                raise ValueError(f"{what} names {dup} appear more than once: each names its own output files")
         return self
 
 
@@ -217,10 +257,16 @@ def load_case(source: str | Path | dict, overrides: list[str] | None = None, mod
         path = Path(source)
         if not path.exists():
             raise CaseError(f"case file not found: {path}")
+        if not path.is_file():
+            raise CaseError(f"invalid case file {path}: not a file")
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as e:
             raise CaseError(f"{path}: not valid TOML: {e}") from None
+        except UnicodeDecodeError as e:
+            raise CaseError(f"{path}: not a text (UTF-8) case file: {e}") from None
+        except OSError as e:
+            raise CaseError(f"{path}: cannot be read: {e.strerror or e}") from None
         name = str(path)
     apply_overrides(data, overrides)
     if not isinstance(source, dict):

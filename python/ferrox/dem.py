@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _core
+from ._validate import count as _count
 from ._validate import points as _points
 from ._validate import scalar as _scalar
 from ._validate import vec3 as _vec3
@@ -66,6 +67,17 @@ class LinearSpringDashpot:
 
 
 def _per_particle(name, value, n, dtype=np.float64, positive=False):
+    raw = np.asarray(value)
+    if dtype is bool:
+        # flags: booleans, or integers 0 / 1 (np.asarray("no", bool) would be True)
+        if not (raw.dtype == bool or (raw.dtype.kind in "iu" and np.isin(raw, (0, 1)).all())):
+            raise ValueError(f"invalid {name} = {value!r}: expected True / False, one or one per particle")
+    elif np.dtype(dtype).kind in "iu":
+        whole = raw.dtype.kind in "iu" or (raw.dtype.kind == "f" and np.all(np.isfinite(raw)) and np.all(raw == np.round(raw)))
+        if not whole or np.any(raw < 0):
+            raise ValueError(f"invalid {name} = {value!r}: expected whole numbers >= 0, one or one per particle")
+    elif raw.dtype.kind not in "iuf":
+        raise ValueError(f"invalid {name} = {value!r}: expected a number, one or one per particle")
     a = np.asarray(value, dtype=dtype)
     if a.ndim == 0:
         a = np.full(n, a, dtype=dtype)
@@ -302,7 +314,8 @@ class DEMSimulation:
         """Advances ``steps`` steps. On instability (NaN, a particle jumping more than its radius
         in one step, leaving ``bounds``) raises SolverError with the state put back to the last
         good step. ``progress(step_done, steps)`` is called every ``chunk`` steps."""
-        steps = int(_scalar("steps", steps, lo=0))
+        steps = _count("steps", steps, lo=0)
+        check_every = _count("check_every", check_every, lo=1)
         done = 0
         while done < steps:
             k = min(chunk, steps - done) if progress else steps - done
@@ -329,6 +342,7 @@ class DEMSimulation:
     def compress(self, wall: int, speed: float, until_force: float, max_steps: int, chunk: int = 200) -> int:
         """Moves plane wall ``wall`` along its normal at ``speed`` [m/s] until the particles push
         on it with ``until_force`` [N] (along its normal), then stops it; returns steps taken."""
+        wall = self._wall_index(wall)
         part = self._wall_slices[wall].start
         w = self.walls[wall]
         if not isinstance(w, PlaneWall):
@@ -428,7 +442,14 @@ class DEMSimulation:
 
     def wall_force(self, wall: int) -> np.ndarray:
         """Force [N] the particles exert on ``walls[wall]`` (summed over a box's planes)."""
-        return self._sim.wall_forces()[self._wall_slices[wall]].sum(axis=0)
+        return self._sim.wall_forces()[self._wall_slices[self._wall_index(wall)]].sum(axis=0)
+
+    def _wall_index(self, wall) -> int:
+        n = len(self.walls)
+        k = _count("wall", wall, lo=0)
+        if k >= n:
+            raise ValueError(f"invalid wall = {wall!r}: an index into walls, 0 to {n - 1}" if n else f"invalid wall = {wall!r}: the simulation has no walls")
+        return k
 
     def set_external(self, force=None, torque=None):
         """Constant external force [N] and torque [N m] per particle, added every step."""

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _core
+from ._validate import count as _count
 from ._validate import points as _points
 from ._validate import scalar as _scalar
 from ._validate import vec3 as _vec3
@@ -226,9 +227,7 @@ class FerrofluidMagnetics:
                 raise ValueError("invalid magnetics.voxel = None: the grouped solve needs a voxel edge [m]")
             _scalar("voxel", voxel, lo=0.0, lo_open=True)
         self.voxel = 0.0 if voxel is None else float(voxel)
-        if int(min_particles) < 1:
-            raise ValueError(f"invalid magnetics.min_particles = {min_particles}: >= 1")
-        self.min_particles = int(min_particles)
+        self.min_particles = _count("magnetics.min_particles", min_particles, lo=1)
         if grouping not in ("bin", "smooth"):
             raise ValueError(f"invalid magnetics.grouping = {grouping!r}: allowed 'bin' (the thesis's) or 'smooth'")
         if grouping != "bin" and solve != "grouped":
@@ -237,9 +236,7 @@ class FerrofluidMagnetics:
         if force not in ("kelvin", "thesis"):
             raise ValueError(f"invalid magnetics.force = {force!r}: allowed 'kelvin' or 'thesis'")
         self.force = force
-        if int(every) < 1:
-            raise ValueError(f"invalid magnetics.every = {every}: >= 1 (fluid steps per magnetic update)")
-        self.every = int(every)
+        self.every = _count("magnetics.every (fluid steps per magnetic update)", every, lo=1)
         self.resolve_displacement = _scalar("magnetics.resolve_displacement", resolve_displacement, lo=0.0)
         self.tolerance = _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         if formulation not in ("potential", "body-force"):
@@ -400,7 +397,7 @@ class FluidSimulation:
             np.ascontiguousarray(x), np.ascontiguousarray(v), kind, np.ascontiguousarray(nrm), float(density),
             float(viscosity), float(surface_tension), _vec3("gravity", gravity), float(spacing), float(radius_factor),
             float(surface_threshold), dt_fixed, float(cfl), 0.125, 0.5, float(dt_max), float(pressure_tolerance),
-            int(max_pressure_iterations), 2, float(density_correction), lo, hi, per,
+            _count("max_pressure_iterations", max_pressure_iterations, lo=1), 2, float(density_correction), lo, hi, per,
             float(collision_distance), float(collision_restitution), pressure_preconditioner, float(stencil_reuse))
         self.magnetics = magnetics
         if magnetics is not None:
@@ -414,12 +411,12 @@ class FluidSimulation:
         converge) raises :class:`SolverError` with the state put back to the last good step."""
         if steps is None and until is None:
             raise ValueError("invalid run: give steps and/or until")
-        if steps is not None and int(steps) < 0:
-            raise ValueError(f"invalid steps = {steps}: >= 0")
+        if steps is not None:
+            steps = _count("steps", steps, lo=0)
         if until is not None:
             _scalar("until", until, lo=0.0)
-        n = int(steps) if steps is not None else 2 ** 62
-        return self._sim.run(n, None if until is None else float(until), int(check_every))
+        n = steps if steps is not None else 2 ** 62
+        return self._sim.run(n, None if until is None else float(until), _count("check_every", check_every, lo=1))
 
     # -- state (fluid particles first, then walls, as built)
     @property

@@ -110,6 +110,12 @@ class FluidRunSpec(_Strict):
                                                      "'amg:K' (the hierarchy rebuilt every K >= 2 steps), 'ssor' or "
                                                      "'ssor:B' (block SSOR over 1 <= B <= 1024 row blocks, 2 by default)")
 
+    @model_validator(mode="after")
+    def _step_within_run(self):
+        if self.dt != "adaptive" and self.dt > self.t_end:
+            raise ValueError(f"dt = {self.dt} s is longer than t_end = {self.t_end} s: a fixed step must fit in the run")
+        return self
+
 
 class FluidCase(_Strict):
     kind: Literal["fluid"] = "fluid"
@@ -193,6 +199,26 @@ def magnet_sources(case: FluidCase) -> list:
         top = max(s.center[2] + s.size[2] / 2 for s in m.magnets)
         shift = -m.magnet_gap - top
     return sources_from_specs(m.magnets, m.conductors, m.coils, dz=shift)
+
+
+def check_magnets_clear(case: FluidCase, x: np.ndarray) -> None:
+    """Refuses, before any work, a magnet whose box overlaps the fluid's particles (each a cube
+    of side = spacing), naming it; the method of moments needs the two apart."""
+    m = case.magnetics
+    if m is None or not m.magnets or len(x) == 0:
+        return
+    shift = 0.0
+    if m.magnet_gap is not None:
+        shift = -m.magnet_gap - max(s.center[2] + s.size[2] / 2 for s in m.magnets)
+    h = case.fluid.spacing
+    for i, mg in enumerate(m.magnets):
+        c = np.array(mg.center, float) + [0.0, 0.0, shift]
+        half = np.array(mg.size, float) / 2 + h / 2
+        inside = np.all(np.abs(x - c) < half * (1 - 1e-12), axis=1)
+        if inside.any():
+            where = "" if m.magnet_gap is None else f" (moved by magnet_gap = {m.magnet_gap} m)"
+            raise ValueError(f"invalid magnetics.magnets[{i}] ('{mg.name}'): centre {list(c)}{where}, size {mg.size} "
+                             f"overlaps {int(inside.sum())} fluid particles: a magnet must lie outside the fluid")
 
 
 def _ferrofluid(case: FluidCase) -> fl.FerrofluidMagnetics | None:
@@ -334,6 +360,10 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
     bit for bit). ``stop_after`` (tests) stops after that many steps once a checkpoint is
     written."""
     out = Path(out)
+    # everything the case implies is built and checked before the run folder is made
+    x, w, v = build(case)
+    check_magnets_clear(case, x)
+    sim = _simulation(case, x, w, v)
     out.mkdir(parents=True, exist_ok=True)
     lines = (out / "log.txt").read_text().splitlines() if resume and (out / "log.txt").exists() else []
 
@@ -342,8 +372,6 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
         echo(msg)
         write_text(out / "log.txt", "\n".join(lines) + "\n")
 
-    x, w, v = build(case)
-    sim = _simulation(case, x, w, v)
     ck = out / "checkpoint.npz"
     t0 = time.perf_counter()
     if resume:

@@ -16,6 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from . import _core
+from ._validate import count as _count
 from ._validate import points as _points
 from ._validate import rotation as _rotation
 from ._validate import scalar as _scalar
@@ -369,12 +370,16 @@ class MagneticSystem:
         particle crosses a voxel face). It needs every magnetizable body to be an ElementSet;
         ``min_particles`` and ``inner`` do not apply to it."""
         _scalar("tolerance", tolerance, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        restart = _count("restart", restart, lo=1)
+        max_iterations = _count("max_iterations", max_iterations, lo=1)
         if method == "grouped":
             if voxel is None:
                 raise ValueError("method 'grouped' needs voxel = the voxel edge length in metres")
             v = _scalar("voxel", voxel, lo=0.0, lo_open=True)
-            if int(min_particles) != min_particles or min_particles < 1:
-                raise ValueError(f"invalid min_particles = {min_particles!r}: an integer >= 1")
+            min_particles = _count("min_particles", min_particles, lo=1)
+            inner_allowed = ("auto", "dense", "dense-lu", "dense-gmres", "fft")
+            if inner not in inner_allowed:
+                raise ValueError(f"invalid inner = {inner!r}: the voxels' method, one of {', '.join(inner_allowed)}")
             if grouping not in ("bin", "smooth"):
                 raise ValueError(f"invalid grouping = {grouping!r}: allowed 'bin' (the thesis's) or 'smooth'")
             report, state = self._core.solve_grouped(v, int(min_particles), inner, tolerance, int(restart), int(max_iterations),

@@ -15,7 +15,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import tomli_w
@@ -23,7 +23,7 @@ from pydantic import Field, model_validator
 
 from . import dem
 from . import magnetics as mg
-from .config import MagnetSpec, Size3, Vec3, _Strict  # noqa: F401
+from .config import GridShape, MagnetSpec, Size3, Vec3, _Strict  # noqa: F401
 from .io import write_csv, write_points_vtp, write_text
 
 MU0 = mg.MU0
@@ -96,14 +96,21 @@ class RunSpec(_Strict):
     fix_positions: bool = Field(False, description="hold every position (rotation stays free), as in a compacted die")
     lid_at_magnet: bool = Field(True, description="a plane wall at the lowest magnet's lower face (balls stop there)")
 
+    @model_validator(mode="after")
+    def _views_in_run(self):
+        bad = [t for t in self.views_at if t < 0]
+        if bad:
+            raise ValueError(f"views_at = {self.views_at}: the times {bad} are negative (a run starts at 0 s)")
+        return self
+
 
 class SweepSpec(_Strict):
-    friction: list[float] = Field(min_length=1, description="friction values, one run each on the same bed")
+    friction: list[Annotated[float, Field(ge=0)]] = Field(min_length=1, description="friction values (>= 0), one run each on the same bed")
 
 
 class SurfaceMapSpec(_Strict):
     height_above: float = Field(gt=0, description="plane height above the top of the bed [m]")
-    shape: list[int] = Field(default_factory=lambda: [41, 41], min_length=2, max_length=2)
+    shape: GridShape = Field(default_factory=lambda: [41, 41], description="points along x and y")
 
 
 class PowderCase(_Strict):
@@ -252,10 +259,16 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
     if resume:
         if not ck_path.exists() or not (out / "bed.npz").exists():
             raise ValueError(f"invalid run folder {out}: no checkpoint.npz / bed.npz to resume from")
-        with np.load(out / "bed.npz") as z:
-            bed = z["positions"]
-        with np.load(ck_path) as z:
-            meta = json.loads(str(z["meta_json"][()]))
+        from .io.checkpoint import load_meta
+        try:
+            with open(out / "bed.npz", "rb") as fh, np.load(fh, allow_pickle=False) as z:
+                bed = np.asarray(z["positions"], dtype=float)
+        except Exception as e:  # noqa: BLE001
+            raise ValueError(f"invalid bed {out / 'bed.npz'}: it cannot be read ({type(e).__name__}: {e})") from None
+        if bed.ndim != 2 or bed.shape[1] != 3 or len(bed) != case.particles.count:
+            raise ValueError(f"invalid run folder {out}: bed.npz holds {bed.shape} positions, "
+                             f"the case asks for particles.count = {case.particles.count} (was the case changed?)")
+        meta = load_meta(ck_path, ("friction_index", "done", "pvd"))
         log(f"resuming at run {meta['friction_index']} step {meta['done']} from {ck_path.name}")
     else:
         write_text(out / "case.resolved.toml", tomli_w.dumps(case.model_dump(exclude_none=True, exclude={"base_dir"})))
@@ -274,6 +287,17 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
             m.center[2] += shift
         log(f"magnets moved by {shift * 1e3:+.3f} mm along z: lowest face {case.magnet_gap * 1e3:g} mm above the bed top "
             f"({bed_top * 1e3:.3f} mm)")
+    # a magnet must lie outside the bed (the method of moments needs the two apart; a ball
+    # inside a magnet would also be held there by the lid planes): checked on the settled bed,
+    # where the magnets have been placed, before the run
+    for i, m in enumerate(case.magnets):
+        c, half = np.array(m.center, float), np.array(m.size, float) / 2
+        d = np.maximum(np.abs(bed - c) - half, 0.0)
+        inside = np.einsum("ij,ij->i", d, d) < r * r * (1 - 1e-12)
+        if inside.any():
+            raise ValueError(f"invalid magnets[{i}] ('{m.name}'): centre {list(c)}, size {m.size} overlaps "
+                             f"{int(inside.sum())} spheres of the settled bed (top at {bed_top * 1e3:.3f} mm): "
+                             "a magnet must lie outside the bed")
     frictions = case.sweep.friction if case.sweep else [case.contact.friction]
     rows = {k: [] for k in ("friction", "time_s", "kinetic_energy_J", "mean_z_m", "max_z_m", "mean_Jx_T", "mean_Jy_T",
                             "mean_Jz_T", "mean_My_T", "contacts")}
@@ -309,6 +333,9 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
                 sim._sim.set_orientations(_random_orientations(p.count, p.seed))
         steps, every = case.run.steps, case.run.output_every
         views = case.run.views_at or [steps * case.run.dt * f for f in (0.0, 1 / 3, 2 / 3, 1.0)]
+        late = [t for t in views if t > steps * case.run.dt * (1 + 1e-12)]
+        if late:
+            log(f"note: run.views_at times {late} s lie after the run's end ({steps * case.run.dt:.6g} s): no view there")
         view_steps = sorted({int(round(t / case.run.dt)) for t in views})
         pvd = []
         done = 0

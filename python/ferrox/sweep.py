@@ -69,10 +69,16 @@ def load_study(source: str | Path, overrides: list[str] | None = None) -> SweepS
             path = STUDIES[str(source)]
         else:
             raise CaseError(f"study file not found: {source}")
+    if not Path(path).is_file():
+        raise CaseError(f"invalid study file {path}: not a file")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise CaseError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise CaseError(f"{path}: not a text (UTF-8) study file: {e}") from None
+    except OSError as e:
+        raise CaseError(f"{path}: cannot be read: {e.strerror or e}") from None
     apply_overrides(data, overrides)
     data.setdefault("base_dir", str(path.resolve().parent))
     # `--set grid.magnetics.magnet_gap=[...]` nests where the file has the flat key
@@ -228,7 +234,10 @@ def run_sweep(study: SweepStudy, out: str | Path, scheduler: str | None = None, 
     else:
         if workers is not None:
             echo(f"  note: --workers {workers} is ignored with --scheduler (the cluster has its own workers)")
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=30)
+        except (OSError, ValueError, TypeError) as e:
+            raise ValueError(f"invalid --scheduler = {scheduler!r}: no Dask scheduler answered there ({e})") from None
         echo(f"  Dask scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers")
     t0 = time.perf_counter()
     results = {}
