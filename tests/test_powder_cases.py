@@ -88,6 +88,8 @@ def test_powder_case_errors_name_the_field(tmp_path):
         load_case(ROOT / "cases" / "steel_balls.toml", ["run.views_at=[-1, 0.01]"])
     with pytest.raises(CaseError, match="particles.count"):
         load_case(ROOT / "cases" / "steel_balls.toml", ["particles.count=true"])
+    with pytest.raises(CaseError, match="particles.diameter = 0.01 m does not fit"):
+        load_case(ROOT / "cases" / "steel_balls.toml", ["particles.diameter=0.01"])
 
 
 def test_resume_continues_bit_for_bit(tmp_path):

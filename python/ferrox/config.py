@@ -207,7 +207,13 @@ def _format(err: ValidationError, source: str) -> str:
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"])
         val = e.get("input")
-        lines.append(f"  {loc or '(top level)'} = {val!r}: {e['msg']}")
+        msg = e["msg"].removeprefix("Value error, ")
+        if isinstance(val, dict):
+            # a section's own check (the message names its fields): the whole section as the
+            # value would bury the message
+            lines.append(f"  {loc or 'case'}: {msg}")
+        else:
+            lines.append(f"  {loc or 'case'} = {val!r}: {msg}")
     return "\n".join(lines)
 
 

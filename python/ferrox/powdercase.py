@@ -132,6 +132,21 @@ class PowderCase(_Strict):
     sweep: SweepSpec | None = None
     surface_map: SurfaceMapSpec | None = None
 
+    @model_validator(mode="after")
+    def _spheres_fit(self):
+        d, ct = self.particles.diameter, self.container
+        room = {"container.height": ct.height}
+        if ct.shape == "cylinder":
+            room["2 x container.radius"] = 2 * ct.radius
+        else:
+            room["container.size[0]"], room["container.size[1]"] = ct.size
+        for name, v in room.items():
+            if d >= v:
+                raise ValueError(f"particles.diameter = {d} m does not fit the container: it must be below {name} = {v} m")
+        if self.magnet_gap is not None and not self.magnets:
+            raise ValueError(f"magnet_gap = {self.magnet_gap} m places magnets, but the case has none")
+        return self
+
 
 # ---------------------------------------------------------------------------------------------
 
