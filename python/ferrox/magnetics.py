@@ -176,9 +176,17 @@ class RectangularCoil(_Coil):
 
     def __init__(self, center, inner, width, height, current, rotation=None, name: str | None = None):
         c = _vec3("center", center)
-        inner = tuple(float(v) for v in inner)
+        try:
+            inner = tuple(float(v) for v in inner)
+        except (TypeError, ValueError):
+            raise ValueError(f"invalid inner = {inner!r}: expected the opening (lx, ly) [m]") from None
+        if len(inner) != 2:
+            raise ValueError(f"invalid inner = {inner!r}: expected the opening (lx, ly) [m], two numbers")
+        width = _scalar("width", width, lo=0.0, lo_open=True)
+        height = _scalar("height", height, lo=0.0, lo_open=True)
+        current = _scalar("current", current)
         rot = _rotation("rotation", rotation)
-        cs, ss, rs, js = _core.rectangular_coil_boxes(c, inner, float(width), float(height), float(current), rot)
+        cs, ss, rs, js = _core.rectangular_coil_boxes(c, inner, width, height, current, rot)
         self.boxes = [BoxConductor(cs[i], ss[i], js[i], rs[i]) for i in range(len(cs))]
         self.name = name or "rectangular coil"
 
