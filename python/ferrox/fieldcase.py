@@ -60,7 +60,7 @@ def _element_set(spec, base: Path) -> mg.ElementSet:
     if not path.exists():
         raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: not found at {path}")
     if path.suffix == ".npz":
-        with np.load(path) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             missing = {"centers", "sizes", "chi"} - set(z.files)
             if missing:
                 raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: lacks arrays {sorted(missing)}")
@@ -70,6 +70,12 @@ def _element_set(spec, base: Path) -> mg.ElementSet:
     if table.dtype.names is None or not need <= set(table.dtype.names):
         raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: needs columns {sorted(need)} (and chi)")
     table = np.atleast_1d(table)
+    # genfromtxt reads a field that is not a number as NaN: name the cell
+    for col in table.dtype.names:
+        bad = np.flatnonzero(~np.isfinite(table[col]))
+        if len(bad):
+            raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: column {col!r} row {int(bad[0]) + 1} "
+                             "is not a finite number")
     chi = table["chi"] if "chi" in table.dtype.names else spec.chi
     if chi is None:
         raise ValueError(f"invalid element_sets '{spec.name}': no chi column in {spec.file!r} and no chi given")
