@@ -118,3 +118,7 @@ def test_element_set_from_csv_file(tmp_path):
     fz = summary["bodies"]["balls"]["force_N"][2]
     assert fz < 0  # pulled towards the magnet
     assert (tmp_path / "run" / "elements.vtu").exists()
+    # a cell that is not a number is named by column and row
+    (tmp_path / "balls.csv").write_text("x_m,y_m,z_m,size_m,chi\n0,0,0.0080,0.001,abc\n")
+    r = ferrox("field", str(tmp_path / "case.toml"), "--out", str(tmp_path / "bad"))
+    assert r.returncode == 2 and "'chi' row 1" in r.stderr, r.stderr
