@@ -124,7 +124,7 @@ class FluidCase(_Strict):
     fluid: FluidSpec
     geometry: GeometrySpec
     magnetics: FerrofluidSpec | None = None
-    gravity: Vec3 = (0.0, 0.0, -9.81)
+    gravity: Vec3 = Field(default_factory=lambda: [0.0, 0.0, -9.81], description="[m/s^2]")
     run: FluidRunSpec
     base_dir: str | None = None
 
