@@ -32,8 +32,7 @@ def _file_name(v: str) -> str:
     return v
 
 
-# components a line or plane can plot (the field case's outputs)
-PLOT_COMPONENTS = ("Bx", "By", "Bz", "Hx", "Hy", "Hz", "|B|", "|H|")
+# components a line or plane can plot (fieldcase._COMPONENTS computes them)
 Component = Literal["Bx", "By", "Bz", "Hx", "Hy", "Hz", "|B|", "|H|"]
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]

@@ -302,9 +302,8 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
             m.center[2] += shift
         log(f"magnets moved by {shift * 1e3:+.3f} mm along z: lowest face {case.magnet_gap * 1e3:g} mm above the bed top "
             f"({bed_top * 1e3:.3f} mm)")
-    # a magnet must lie outside the bed (the method of moments needs the two apart; a ball
-    # inside a magnet would also be held there by the lid planes): checked on the settled bed,
-    # where the magnets have been placed, before the run
+    # a magnet must lie outside the bed (the method of moments needs the two apart): checked
+    # on the settled bed, once the magnets are placed, before the run
     for i, m in enumerate(case.magnets):
         c, half = np.array(m.center, float), np.array(m.size, float) / 2
         d = np.maximum(np.abs(bed - c) - half, 0.0)
