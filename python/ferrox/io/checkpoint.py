@@ -21,6 +21,11 @@ def save_state(path, state: dict, meta: dict | None = None) -> Path:
     return Path(path)
 
 
+def _unreadable(path, e: Exception) -> ValueError:
+    return ValueError(f"invalid checkpoint {path}: it cannot be read as a ferrox checkpoint "
+                      f"({type(e).__name__}: {e}); it may be truncated or written by something else")
+
+
 def load_state(path, scalars: dict) -> tuple[dict, dict]:
     """Reads a file from :func:`save_state`: (state, meta). Entries named in ``scalars`` are
     converted by the given type, the others are C-contiguous arrays. A file that cannot be
@@ -32,8 +37,7 @@ def load_state(path, scalars: dict) -> tuple[dict, dict]:
                  for k in z.files if k != "meta_json"}
             meta = json.loads(str(z["meta_json"][()]))
     except Exception as e:  # noqa: BLE001 - every way of failing to read it is one answer
-        raise ValueError(f"invalid checkpoint {path}: it cannot be read as a ferrox checkpoint "
-                         f"({type(e).__name__}: {e}); it may be truncated or written by something else") from None
+        raise _unreadable(path, e) from None
     return d, meta
 
 
@@ -44,8 +48,7 @@ def load_meta(path, required: tuple[str, ...] = ()) -> dict:
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             meta = json.loads(str(z["meta_json"][()]))
     except Exception as e:  # noqa: BLE001
-        raise ValueError(f"invalid checkpoint {path}: it cannot be read as a ferrox checkpoint "
-                         f"({type(e).__name__}: {e}); it may be truncated or written by something else") from None
+        raise _unreadable(path, e) from None
     missing = [k for k in required if k not in meta]
     if missing:
         raise ValueError(f"invalid checkpoint {path}: its metadata lacks {missing} (a checkpoint of another kind of run?)")
