@@ -171,6 +171,12 @@ def test_dem_arguments_are_named():
         sim.wall_force(99)
     with pytest.raises(ValueError, match="wall"):
         sim.compress(5, speed=0.01, until_force=1.0, max_steps=10)
+    with pytest.raises(ValueError, match="bounds"):
+        fx.DEMSimulation(sp, fx.LinearSpringDashpot(800.0, 0.6, 0.5), dt=1e-6, bounds=((0, 0, 0), (1, -1, 1)))
+    for kw, field in ((dict(chi=-5.0), "chi"), (dict(chi="abc"), "chi"), (dict(chi=np.nan), "chi"),
+                      (dict(polarization=(0.5, np.nan, 0)), "polarization")):
+        with pytest.raises(ValueError, match=field):
+            fx.PowderMagnetics(applied_B=(0, 0, 0.1), **kw)
 
 
 def test_solver_that_cannot_converge_says_so():

@@ -214,6 +214,14 @@ class PowderMagnetics:
         self.sources, self.applied_H = external_sources(sources, applied_H, applied_B)
         if chi is None and polarization is None:
             raise ValueError("PowderMagnetics needs chi (soft particles) or polarization (permanent particles)")
+        # values checked here (the count comes with the simulation: lengths are checked then)
+        for name, v, what in (("chi", chi, "finite numbers >= 0, one or one per particle"),
+                              ("polarization", polarization, "finite body-frame vectors J [T], one or one per particle")):
+            if v is None:
+                continue
+            a = np.asarray(v)
+            if a.dtype.kind not in "iuf" or not np.all(np.isfinite(a)) or (name == "chi" and np.any(a < 0)):
+                raise ValueError(f"invalid {name} = {v!r}: {what}")
         self.chi = chi
         self.polarization = polarization
         if gradient not in ("analytic", "six-point"):
@@ -299,7 +307,10 @@ class DEMSimulation:
         self._sim.set_fixed(spheres.fixed_translation, spheres.fixed_rotation)
         if bounds is not None:
             lo, hi = bounds
-            self._sim.set_bounds(_vec3("bounds.lo", lo), _vec3("bounds.hi", hi))
+            lo, hi = _vec3("bounds.lo", lo), _vec3("bounds.hi", hi)
+            if not np.all(lo < hi):
+                raise ValueError(f"invalid bounds = ({list(lo)}, {list(hi)}): each of lo below hi")
+            self._sim.set_bounds(lo, hi)
         self.magnetics = magnetics
         if magnetics is not None:
             if not isinstance(magnetics, PowderMagnetics):
