@@ -139,7 +139,7 @@ def test_permanent_sphere_turns_to_the_field_with_the_analytic_torque():
     # it swings through the field direction a quarter period later; at 10 deg amplitude the
     # pendulum's period is longer by 1 + th0^2 / 16 (+0.19 %; the series' next term, 11 th0^4 /
     # 3072, is 3e-6). The crossing, interpolated between steps, within 1e-4 of that (measured
-    # 2.9e-6): a tenth of the correction, so the harmonic period would fail
+    # 2.9e-6): about a twentieth of the correction, so the harmonic period would fail
     angle = []
     for _ in range(700):
         sim.run(1)

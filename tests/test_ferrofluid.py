@@ -153,7 +153,7 @@ def test_magnet_inside_the_fluid_is_refused_before_the_run_folder(tmp_path):
     del data["magnetics"]["magnet_gap"]
     data["magnetics"]["magnets"][0]["center"] = [0.0, 0.0, 0.002]  # in the 5 mm layer
     case = load_case(data)
-    with pytest.raises(ValueError, match=r"magnetics\.magnets\[0\].*overlaps"):
+    with pytest.raises(ValueError, match=r"magnetics\.magnets\.0 .*overlaps"):
         run_fluid_case(case, tmp_path / "bad", echo=lambda m: None)
     assert not (tmp_path / "bad").exists()
 

@@ -88,7 +88,7 @@ def test_a_damaged_checkpoint_is_refused_by_name(tmp_path, capsys):
 def test_fixed_step_longer_than_the_run_is_refused(tmp_path, capsys):
     assert main(["run", "dam_break", "--out", str(tmp_path / "bad"), "--set", "run.t_end=0.004",
                  "--set", "run.dt=0.5"]) == 2
-    assert "run" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    assert "longer than t_end" in capsys.readouterr().err and not (tmp_path / "bad").exists()
     assert main(["run", "dam_break", "--out", str(tmp_path / "bad"), "--set", "run.dt=true"]) == 2
     assert "run.dt" in capsys.readouterr().err
 

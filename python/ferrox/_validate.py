@@ -44,7 +44,11 @@ def count(name: str, value, *, lo: int = 0) -> int:
     fraction, a bool or a string is refused, not truncated."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"invalid {name} = {value!r}: expected a whole number >= {lo}")
-    if not np.isfinite(value) or value != int(value):
+    if isinstance(value, (int, np.integer)):
+        if value < lo or value >= 2**63:
+            raise ValueError(f"invalid {name} = {value!r}: must be >= {lo} and below 2^63")
+        return int(value)
+    if not np.isfinite(value) or value != int(value) or abs(value) >= 2.0**63:
         raise ValueError(f"invalid {name} = {value!r}: expected a whole number >= {lo}")
     if int(value) < lo:
         raise ValueError(f"invalid {name} = {value!r}: must be >= {lo}")

@@ -22,13 +22,7 @@ def _cmd_field(args) -> int:
     out = _out_dir(args, Path("runs") / Path(args.case).stem)
     if out is None:
         return 2
-    try:
-        run = run_field_case(case, out)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    _print_files(run)
-    return 0
+    return _guarded(lambda: _print_files(run_field_case(case, out)))
 
 
 def _cmd_run(args) -> int:
@@ -143,12 +137,14 @@ def _print_files(run):
 
 
 def _cmd_demo(args) -> int:
+    out = _out_dir(args, Path(args.out))
+    if out is None:
+        return 2
     if args.which == "thesis_check":
-        return _demo_thesis_check(args)
+        return _guarded(lambda: _demo_thesis_check(out))
     from .cases import ferrofluid_dome_coarse
     from .fluidcase import run_fluid_case
 
-    out = Path(args.out)
     case = ferrofluid_dome_coarse()
     if args.set:
         from .config import CaseError, load_case
@@ -168,7 +164,7 @@ def _cmd_demo(args) -> int:
     return _guarded(go)
 
 
-def _demo_thesis_check(args) -> int:
+def _demo_thesis_check(out: Path) -> None:
     import numpy as np
 
     from .cases import thesis_check
@@ -177,7 +173,6 @@ def _demo_thesis_check(args) -> int:
     from .plot import line_plot
     from .validation.fem2d import thesis_check_fem
 
-    out = Path(args.out)
     case = thesis_check()
     print("ferrox demo: thesis Sec. 2.2.3 check case (magnet + mu_r 3000 iron, 150 cells, depth 1 m)")
     run = run_field_case(case, out)
@@ -194,7 +189,6 @@ def _demo_thesis_check(args) -> int:
                                "H_y along A-B (thesis Fig. 2.8)", reference={"2-D FEM (scikit-fem)": (y * 1e3, fem)},
                                xlabel="y [mm]"))
     _print_files(run)
-    return 0
 
 
 def _cmd_cases(args) -> int:

@@ -190,8 +190,9 @@ class FieldCase(_Strict):
         if not (self.magnets or self.conductors or self.coils or self.blocks or self.element_sets or any(self.applied_H)):
             raise ValueError("the case has no magnets, conductors, coils, blocks or applied field")
         for what, items in (("lines", self.lines), ("planes", self.planes)):
-            names = [x.name for x in items]
-            dup = sorted({n for n in names if names.count(n) > 1})
+            # (compared case-blind: on some file systems "Axis" and "axis" are one file)
+            names = [x.name.casefold() for x in items]
+            dup = sorted({x.name for x in items if names.count(x.name.casefold()) > 1})
             if dup:
                 raise ValueError(f"{what} names {dup} appear more than once: each names its own output files")
         return self

@@ -70,7 +70,7 @@ def _per_particle(name, value, n, dtype=np.float64, positive=False):
     raw = np.asarray(value)
     if dtype is bool:
         # flags: booleans, or integers 0 / 1 (np.asarray("no", bool) would be True)
-        if not (raw.dtype == bool or (raw.dtype.kind in "iu" and np.isin(raw, (0, 1)).all())):
+        if not (raw.dtype == bool or raw.size == 0 or (raw.dtype.kind in "iu" and np.isin(raw, (0, 1)).all())):
             raise ValueError(f"invalid {name} = {value!r}: expected True / False, one or one per particle")
     elif np.dtype(dtype).kind in "iu":
         whole = raw.dtype.kind in "iu" or (raw.dtype.kind == "f" and np.all(np.isfinite(raw)) and np.all(raw == np.round(raw)))
@@ -327,6 +327,7 @@ class DEMSimulation:
         good step. ``progress(step_done, steps)`` is called every ``chunk`` steps."""
         steps = _count("steps", steps, lo=0)
         check_every = _count("check_every", check_every, lo=1)
+        chunk = _count("chunk", chunk, lo=1)
         done = 0
         while done < steps:
             k = min(chunk, steps - done) if progress else steps - done
@@ -339,6 +340,9 @@ class DEMSimulation:
     def settle(self, max_steps: int, kinetic_energy_per_particle: float, chunk: int = 1000) -> int:
         """Runs until the mean kinetic energy per particle [J] falls below the threshold (checked
         every ``chunk`` steps); returns the steps taken. Raises SolverError if it never does."""
+        max_steps = _count("max_steps", max_steps, lo=1)
+        chunk = _count("chunk", chunk, lo=1)
+        kinetic_energy_per_particle = _scalar("kinetic_energy_per_particle", kinetic_energy_per_particle, lo=0.0, lo_open=True)
         n = max(len(self.spheres), 1)
         done = 0
         while done < max_steps:
@@ -354,6 +358,10 @@ class DEMSimulation:
         """Moves plane wall ``wall`` along its normal at ``speed`` [m/s] until the particles push
         on it with ``until_force`` [N] (along its normal), then stops it; returns steps taken."""
         wall = self._wall_index(wall)
+        max_steps = _count("max_steps", max_steps, lo=1)
+        chunk = _count("chunk", chunk, lo=1)
+        speed = _scalar("speed", speed)
+        until_force = _scalar("until_force", until_force, lo=0.0, lo_open=True)
         part = self._wall_slices[wall].start
         w = self.walls[wall]
         if not isinstance(w, PlaneWall):
@@ -503,7 +511,7 @@ def random_bed(n: int, radius, region: str, bounds, seed: int = 0, gap: float = 
     """Positions (n, 3) of ``n`` non-overlapping spheres of ``radius`` (scalar or per sphere)
     placed at random inside ``region`` = "box" with ``bounds`` = (lo, hi), or "cylinder" with
     ``bounds`` = (cx, cy, radius, z0, z1). Deterministic for a seed."""
-    n = int(_scalar("n", n, lo=1))
+    n = _count("n", n, lo=1)
     r = _per_particle("radius", radius, n, positive=True)
     if region == "box":
         lo, hi = bounds

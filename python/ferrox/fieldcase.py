@@ -60,11 +60,16 @@ def _element_set(spec, base: Path) -> mg.ElementSet:
     if not path.exists():
         raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: not found at {path}")
     if path.suffix == ".npz":
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            missing = {"centers", "sizes", "chi"} - set(z.files)
-            if missing:
-                raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: lacks arrays {sorted(missing)}")
-            return mg.ElementSet(z["centers"], z["sizes"], z["chi"], shape=spec.shape, name=spec.name)
+        try:
+            with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+                arrays = {k: np.asarray(z[k]) for k in z.files}
+        except Exception as e:  # noqa: BLE001 - every way of failing to read it is one answer
+            raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: cannot be read as .npz "
+                             f"({type(e).__name__}: {e})") from None
+        missing = {"centers", "sizes", "chi"} - set(arrays)
+        if missing:
+            raise ValueError(f"invalid element_sets '{spec.name}' file = {spec.file!r}: lacks arrays {sorted(missing)}")
+        return mg.ElementSet(arrays["centers"], arrays["sizes"], arrays["chi"], shape=spec.shape, name=spec.name)
     table = np.genfromtxt(path, delimiter=",", names=True)
     need = {"x_m", "y_m", "z_m", "size_m"}
     if table.dtype.names is None or not need <= set(table.dtype.names):

@@ -217,7 +217,7 @@ def check_magnets_clear(case: FluidCase, x: np.ndarray) -> None:
         inside = np.all(np.abs(x - c) < half * (1 - 1e-12), axis=1)
         if inside.any():
             where = "" if m.magnet_gap is None else f" (moved by magnet_gap = {m.magnet_gap} m)"
-            raise ValueError(f"invalid magnetics.magnets[{i}] ('{mg.name}'): centre {list(c)}{where}, size {mg.size} "
+            raise ValueError(f"invalid magnetics.magnets.{i} ('{mg.name}'): centre {list(c)}{where}, size {mg.size} "
                              f"overlaps {int(inside.sum())} fluid particles: a magnet must lie outside the fluid")
 
 
@@ -377,6 +377,8 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
     if resume:
         if not ck.exists():
             raise ValueError(f"invalid run folder {out}: no checkpoint.npz to resume from")
+        from .io.checkpoint import load_meta
+        load_meta(ck, ("rows", "pvd", "k_out"))  # a readable file of another kind of run is refused by name
         meta = sim.load_checkpoint(ck)
         rows, pvd, k_out = meta["rows"], [tuple(p) for p in meta["pvd"]], meta["k_out"]
         log(f"resuming at step {sim.step}, t = {sim.time:.6g} s")

@@ -385,7 +385,7 @@ class MagneticSystem:
                 raise ValueError("method 'grouped' needs voxel = the voxel edge length in metres")
             v = _scalar("voxel", voxel, lo=0.0, lo_open=True)
             min_particles = _count("min_particles", min_particles, lo=1)
-            inner_allowed = ("auto", "dense", "dense-lu", "dense-gmres", "fft")
+            inner_allowed = ("auto", "dense", "dense-lu", "lu", "dense-gmres", "gmres", "fft", "potential")
             if inner not in inner_allowed:
                 raise ValueError(f"invalid inner = {inner!r}: the voxels' method, one of {', '.join(inner_allowed)}")
             if grouping not in ("bin", "smooth"):

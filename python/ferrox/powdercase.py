@@ -283,7 +283,7 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
         if bed.ndim != 2 or bed.shape[1] != 3 or len(bed) != case.particles.count:
             raise ValueError(f"invalid run folder {out}: bed.npz holds {bed.shape} positions, "
                              f"the case asks for particles.count = {case.particles.count} (was the case changed?)")
-        meta = load_meta(ck_path, ("friction_index", "done", "pvd"))
+        meta = load_meta(ck_path, ("friction_index", "done", "pvd", "rows", "runs"))
         log(f"resuming at run {meta['friction_index']} step {meta['done']} from {ck_path.name}")
     else:
         write_text(out / "case.resolved.toml", tomli_w.dumps(case.model_dump(exclude_none=True, exclude={"base_dir"})))
@@ -309,7 +309,7 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
         d = np.maximum(np.abs(bed - c) - half, 0.0)
         inside = np.einsum("ij,ij->i", d, d) < r * r * (1 - 1e-12)
         if inside.any():
-            raise ValueError(f"invalid magnets[{i}] ('{m.name}'): centre {list(c)}, size {m.size} overlaps "
+            raise ValueError(f"invalid magnets.{i} ('{m.name}'): centre {list(c)}, size {m.size} overlaps "
                              f"{int(inside.sum())} spheres of the settled bed (top at {bed_top * 1e3:.3f} mm): "
                              "a magnet must lie outside the bed")
     frictions = case.sweep.friction if case.sweep else [case.contact.friction]

@@ -136,7 +136,11 @@ def expand(study: SweepStudy) -> list[tuple[str, dict, dict]]:
             raise CaseError(f"invalid grid: case name {name!r} would contain '/', '\\', ' ' or ','")
         try:
             case = load_case(data)
-        except CaseError as e:
+            if getattr(case, "kind", None) == "fluid" and case.magnetics is not None:
+                # the particles (cheap arrays) against the magnets, as the run would check
+                from .fluidcase import build, check_magnets_clear
+                check_magnets_clear(case, build(case)[0])
+        except (CaseError, ValueError) as e:
             raise CaseError(f"case {name}: {e}") from None
         out.append((name, params, case.model_dump(exclude_none=True)))
     names = [n for n, _, _ in out]
