@@ -90,6 +90,11 @@ def test_powder_case_errors_name_the_field(tmp_path):
         load_case(ROOT / "cases" / "steel_balls.toml", ["particles.count=true"])
     with pytest.raises(CaseError, match="particles.diameter = 0.01 m does not fit"):
         load_case(ROOT / "cases" / "steel_balls.toml", ["particles.diameter=0.01"])
+    # a field of the other kind of particle or container is refused, not ignored
+    with pytest.raises(CaseError, match="chi and saturation are for soft particles"):
+        load_case(ROOT / "cases" / "bonded_magnet.toml", ["magnetization.chi=5.0"])
+    with pytest.raises(CaseError, match="radius = 0.01 is for a cylinder"):
+        load_case(ROOT / "cases" / "bonded_magnet.toml", ["container.radius=0.01"])
 
 
 def test_resume_continues_bit_for_bit(tmp_path):

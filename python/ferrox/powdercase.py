@@ -56,6 +56,10 @@ class ContainerSpec(_Strict):
             raise ValueError("a cylinder container needs radius")
         if self.shape == "box" and (self.size is None or min(self.size) <= 0):
             raise ValueError("a box container needs size = [lx, ly] > 0")
+        if self.shape == "box" and self.radius is not None:
+            raise ValueError(f"radius = {self.radius} is for a cylinder container (shape = 'box' takes size)")
+        if self.shape == "cylinder" and self.size is not None:
+            raise ValueError(f"size = {self.size} is for a box container (shape = 'cylinder' takes radius)")
         return self
 
 
@@ -84,6 +88,10 @@ class MagnetizationSpec(_Strict):
             raise ValueError("soft particles need chi")
         if self.kind == "permanent" and self.polarization is None:
             raise ValueError("permanent particles need polarization [T]")
+        if self.kind == "permanent" and (self.chi is not None or self.saturation is not None):
+            raise ValueError("chi and saturation are for soft particles (kind = 'permanent' takes polarization)")
+        if self.kind == "soft" and self.polarization is not None:
+            raise ValueError(f"polarization = {self.polarization} is for permanent particles (kind = 'soft' takes chi)")
         return self
 
 
