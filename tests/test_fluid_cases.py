@@ -111,6 +111,7 @@ def test_progress_lines_do_not_change_the_run(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("override, field", [
     ("geometry.column_width=null", "column_width"),
+    ("geometry.radius=0.01", "geometry.radius is not used by scenario 'dam_break'"),
     ("fluid.spacing=-1", "spacing"),
     ("run.cfl=3", "cfl"),
     ("scenario=waterfall", "scenario"),

@@ -117,6 +117,15 @@ class FluidRunSpec(_Strict):
         return self
 
 
+# the geometry fields each scenario reads (the others would be ignored: refused instead)
+_GEOMETRY = {
+    "dam_break": {"column_width", "column_height", "tank_length", "tank_height", "channel_width"},
+    "tank": {"tank_length", "channel_width", "depth"},
+    "droplet": {"radius", "oscillation_rate"},
+    "dome": {"container_radius", "depth", "wall_height"},
+}
+
+
 class FluidCase(_Strict):
     kind: Literal["fluid"] = "fluid"
     title: str = ""
@@ -127,6 +136,16 @@ class FluidCase(_Strict):
     gravity: Vec3 = Field(default_factory=lambda: [0.0, 0.0, -9.81], description="[m/s^2]")
     run: FluidRunSpec
     base_dir: str | None = None
+
+    @model_validator(mode="after")
+    def _geometry_of_the_scenario(self):
+        used = _GEOMETRY[self.scenario]
+        given = [k for k, v in self.geometry.model_dump().items()
+                 if k not in used and v is not None and not (k == "oscillation_rate" and v == 0.0)]
+        if given:
+            raise ValueError(f"geometry.{given[0]} is not used by scenario '{self.scenario}' "
+                             f"(it takes {', '.join(sorted(used))})")
+        return self
 
     @model_validator(mode="after")
     def _dome(self):
