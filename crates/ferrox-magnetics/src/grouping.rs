@@ -29,6 +29,7 @@ use crate::system::{MagneticSystem, SolveOptions, SolveReport};
 use ferrox_core::error::{FerroxError, Result};
 use ferrox_core::lsq::{eval_linear, eval_quadratic, fit_linear, fit_quadratic};
 use ferrox_core::vec3::Vec3;
+use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// A voxel's element box snaps to a voxel face its particles' cells come within this fraction
@@ -193,20 +194,31 @@ impl MagneticSystem {
             }
         }
         let key = |p: Vec3| -> [i64; 3] { [((p[0] - lo[0]) / h).floor() as i64, ((p[1] - lo[1]) / h).floor() as i64, ((p[2] - lo[2]) / h).floor() as i64] };
-        let mut bins: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
-        for &i in &parts {
-            bins.entry(key(el.centers[i])).or_default().push(i);
+        // the particles binned by voxel: (voxel, particle) pairs sorted in parallel (each pair
+        // unique, so the order is fixed), the voxels in sorted order and each one's members in
+        // increasing index order, as pushing them one by one would list them
+        let mut keyed: Vec<([i64; 3], usize)> = parts.par_iter().map(|&i| (key(el.centers[i]), i)).collect();
+        keyed.par_sort_unstable();
+        let mut keys: Vec<[i64; 3]> = Vec::new();
+        let mut starts: Vec<usize> = Vec::new();
+        for (n, (k, _)) in keyed.iter().enumerate() {
+            if keys.last() != Some(k) {
+                keys.push(*k);
+                starts.push(n);
+            }
         }
-        let mut keys: Vec<[i64; 3]> = bins.keys().copied().collect();
-        keys.sort(); // deterministic order
+        starts.push(keyed.len());
+        let order: Vec<usize> = keyed.iter().map(|p| p.1).collect();
+        let members_of = |kv: usize| &order[starts[kv]..starts[kv + 1]];
         let mut kept: Vec<[i64; 3]> = Vec::new();
+        let mut kept_kv: Vec<usize> = Vec::new();
         let mut phi = Vec::new();
         let mut chi = Vec::new();
         let mut boxes: Vec<(Vec3, Vec3)> = Vec::new(); // (centre, size) of each kept voxel's element
         let mut full_flag: Vec<bool> = Vec::new();
         let mut rep = GroupingReport::default();
-        for k in &keys {
-            let members = &bins[k];
+        for (kv, k) in keys.iter().enumerate() {
+            let members = members_of(kv);
             if members.len() < gopts.min_particles {
                 rep.dropped_voxels += 1;
                 rep.particles_in_dropped_voxels += members.len();
@@ -241,6 +253,7 @@ impl MagneticSystem {
             let vbox = size[0] * size[1] * size[2];
             let f = (vol / vbox).min(1.0);
             kept.push(*k);
+            kept_kv.push(kv);
             phi.push(f);
             // spheres do not fill space: their voxel is a Maxwell-Garnett medium (spheres of
             // chi at volume fraction f in vacuum), which is f chi to first order in chi but
@@ -324,73 +337,84 @@ impl MagneticSystem {
                 [mv[0] / phi[v], mv[1] / phi[v], mv[2] / phi[v]]
             })
             .collect();
-        for (v, k) in kept.iter().enumerate() {
-            // samples at the element centres, in voxel units relative to this voxel's element
-            let c = boxes[v].0;
-            let mut pts = Vec::with_capacity(27);
-            let mut vals = Vec::with_capacity(27);
-            for dz in -1..=1i64 {
-                for dy in -1..=1i64 {
-                    for dx in -1..=1i64 {
-                        if let Some(&u) = index.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                            let cu = boxes[u].0;
-                            pts.push([(cu[0] - c[0]) / h, (cu[1] - c[1]) / h, (cu[2] - c[2]) / h]);
-                            vals.push(mat[u]);
+        // each voxel's fit from its neighbours' values, in parallel (each reads the solution and
+        // writes only its own result), then put in place in voxel order
+        enum Kind {
+            Quadratic,
+            Linear,
+            Constant,
+        }
+        let fitted: Vec<(VoxelFit, (Vec3, Vec3), Vec<Vec3>, Kind)> = kept
+            .par_iter()
+            .enumerate()
+            .with_min_len(16)
+            .map(|(v, k)| {
+                // samples at the element centres, in voxel units relative to this voxel's element
+                let c = boxes[v].0;
+                let mut pts = Vec::with_capacity(27);
+                let mut vals = Vec::with_capacity(27);
+                for dz in -1..=1i64 {
+                    for dy in -1..=1i64 {
+                        for dx in -1..=1i64 {
+                            if let Some(&u) = index.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                                let cu = boxes[u].0;
+                                pts.push([(cu[0] - c[0]) / h, (cu[1] - c[1]) / h, (cu[2] - c[2]) / h]);
+                                vals.push(mat[u]);
+                            }
                         }
                     }
                 }
-            }
-            // quadratic fit (the thesis's), else linear, else the voxel's constant; a fit is
-            // kept only if at the member particles it stays within the samples' range (plus a
-            // quarter of it): near-degenerate sample geometry (a layer of voxels whose centres
-            // differ by a fraction of a voxel, as moving particles make) passes the pivot test
-            // but amplifies the values' variation without bound
-            let rel = |p: Vec3| [(p[0] - c[0]) / h, (p[1] - c[1]) / h, (p[2] - c[2]) / h];
-            let (mut lo_v, mut hi_v) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-            for v in &vals {
-                for d in 0..3 {
-                    lo_v[d] = lo_v[d].min(v[d]);
-                    hi_v[d] = hi_v[d].max(v[d]);
-                }
-            }
-            // (a component that is zero up to noise, e.g. by symmetry, gets a margin from the
-            // vectors' size so that its noise cannot reject a fit good in the others)
-            let size = vals.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).fold(0.0, f64::max);
-            let margin: Vec3 = std::array::from_fn(|d| 0.25 * (hi_v[d] - lo_v[d]) + 0.01 * size);
-            let range: (Vec3, Vec3) = (std::array::from_fn(|d| lo_v[d] - margin[d]), std::array::from_fn(|d| hi_v[d] + margin[d]));
-            let bounded = |vals_at: &[Vec3]| vals_at.iter().all(|v| (0..3).all(|d| v[d] >= range.0[d] && v[d] <= range.1[d]));
-            let members = &bins[k];
-            let quad = fit_quadratic(&pts, None, &vals).and_then(|coef| {
-                let v: Vec<Vec3> = members.iter().map(|&i| eval_quadratic(&coef, rel(el.centers[i]))).collect();
-                bounded(&v).then_some((v, VoxelFit::Quadratic(coef)))
-            });
-            let (values, fit) = match quad {
-                Some(vf) => vf,
-                None => {
-                    let lin = fit_linear(&pts, None, &vals).and_then(|coef| {
-                        let v: Vec<Vec3> = members.iter().map(|&i| eval_linear(&coef, rel(el.centers[i]))).collect();
-                        bounded(&v).then_some((v, VoxelFit::Linear(coef)))
-                    });
-                    match lin {
-                        Some(vf) => {
-                            rep.linear_voxels += 1;
-                            vf
-                        }
-                        None => {
-                            rep.constant_voxels += 1;
-                            (vec![mat[v]; members.len()], VoxelFit::Constant(mat[v]))
-                        }
+                // quadratic fit (the thesis's), else linear, else the voxel's constant; a fit is
+                // kept only if at the member particles it stays within the samples' range (plus
+                // a quarter of it): near-degenerate sample geometry (a layer of voxels whose
+                // centres differ by a fraction of a voxel, as moving particles make) passes the
+                // pivot test but amplifies the values' variation without bound
+                let rel = |p: Vec3| [(p[0] - c[0]) / h, (p[1] - c[1]) / h, (p[2] - c[2]) / h];
+                let (mut lo_v, mut hi_v) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+                for v in &vals {
+                    for d in 0..3 {
+                        lo_v[d] = lo_v[d].min(v[d]);
+                        hi_v[d] = hi_v[d].max(v[d]);
                     }
                 }
-            };
+                // (a component that is zero up to noise, e.g. by symmetry, gets a margin from the
+                // vectors' size so that its noise cannot reject a fit good in the others)
+                let size = vals.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).fold(0.0, f64::max);
+                let margin: Vec3 = std::array::from_fn(|d| 0.25 * (hi_v[d] - lo_v[d]) + 0.01 * size);
+                let range: (Vec3, Vec3) = (std::array::from_fn(|d| lo_v[d] - margin[d]), std::array::from_fn(|d| hi_v[d] + margin[d]));
+                let bounded = |vals_at: &[Vec3]| vals_at.iter().all(|v| (0..3).all(|d| v[d] >= range.0[d] && v[d] <= range.1[d]));
+                let members = members_of(kept_kv[v]);
+                let quad = fit_quadratic(&pts, None, &vals).and_then(|coef| {
+                    let v: Vec<Vec3> = members.iter().map(|&i| eval_quadratic(&coef, rel(el.centers[i]))).collect();
+                    bounded(&v).then_some((v, VoxelFit::Quadratic(coef)))
+                });
+                if let Some((values, fit)) = quad {
+                    return (fit, range, values, Kind::Quadratic);
+                }
+                let lin = fit_linear(&pts, None, &vals).and_then(|coef| {
+                    let v: Vec<Vec3> = members.iter().map(|&i| eval_linear(&coef, rel(el.centers[i]))).collect();
+                    bounded(&v).then_some((v, VoxelFit::Linear(coef)))
+                });
+                match lin {
+                    Some((values, fit)) => (fit, range, values, Kind::Linear),
+                    None => (VoxelFit::Constant(mat[v]), range, vec![mat[v]; members.len()], Kind::Constant),
+                }
+            })
+            .collect();
+        for (v, (fit, range, values, kind)) in fitted.into_iter().enumerate() {
+            match kind {
+                Kind::Quadratic => {}
+                Kind::Linear => rep.linear_voxels += 1,
+                Kind::Constant => rep.constant_voxels += 1,
+            }
             fits.push(fit);
             ranges.push(range);
-            for (&i, val) in members.iter().zip(values) {
+            for (&i, val) in members_of(kept_kv[v]).iter().zip(values) {
                 m[i] = val;
             }
         }
         // particles of dropped voxels
-        for k in &keys {
+        for (kv, k) in keys.iter().enumerate() {
             if index.contains_key(k) {
                 continue;
             }
@@ -407,7 +431,7 @@ impl MagneticSystem {
                     }
                 }
             }
-            for &i in &bins[k] {
+            for &i in members_of(kv) {
                 m[i] = match best {
                     Some((_, u)) => mat[u],
                     None => {
