@@ -215,7 +215,6 @@ def run_sweep(study: SweepStudy, out: str | Path, scheduler: str | None = None, 
     from .io import write_csv, write_text
     out = Path(out).resolve()
     cases = expand(study)
-    (out / "cases").mkdir(parents=True, exist_ok=True)
     echo(f"ferrox sweep: {study.title or study.base}: {len(cases)} cases into {out}")
     cluster = None
     if scheduler is None:
@@ -243,6 +242,8 @@ def run_sweep(study: SweepStudy, out: str | Path, scheduler: str | None = None, 
         except (OSError, ValueError, TypeError) as e:
             raise ValueError(f"invalid --scheduler = {scheduler!r}: no Dask scheduler answered there ({e})") from None
         echo(f"  Dask scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers")
+    # the study folder once a cluster is there to fill it
+    (out / "cases").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results = {}
     try:
