@@ -207,17 +207,20 @@ def build(case: FluidCase):
     return x, w, v
 
 
+def _magnet_shift(m: FerrofluidSpec) -> float:
+    """How far ``magnet_gap`` moves the magnets along z (0 without it)."""
+    if m.magnet_gap is None:
+        return 0.0
+    if not m.magnets:
+        raise ValueError("invalid magnetics.magnet_gap: no magnets to place")
+    return -m.magnet_gap - max(s.center[2] + s.size[2] / 2 for s in m.magnets)
+
+
 def magnet_sources(case: FluidCase) -> list:
     """The sources of the case's magnetics section, the magnets moved by ``magnet_gap`` if set."""
     from .fieldcase import sources_from_specs
     m = case.magnetics
-    shift = 0.0
-    if m.magnet_gap is not None:
-        if not m.magnets:
-            raise ValueError("invalid magnetics.magnet_gap: no magnets to place")
-        top = max(s.center[2] + s.size[2] / 2 for s in m.magnets)
-        shift = -m.magnet_gap - top
-    return sources_from_specs(m.magnets, m.conductors, m.coils, dz=shift)
+    return sources_from_specs(m.magnets, m.conductors, m.coils, dz=_magnet_shift(m))
 
 
 def check_magnets_clear(case: FluidCase, x: np.ndarray) -> None:
@@ -226,9 +229,7 @@ def check_magnets_clear(case: FluidCase, x: np.ndarray) -> None:
     m = case.magnetics
     if m is None or not m.magnets or len(x) == 0:
         return
-    shift = 0.0
-    if m.magnet_gap is not None:
-        shift = -m.magnet_gap - max(s.center[2] + s.size[2] / 2 for s in m.magnets)
+    shift = _magnet_shift(m)
     h = case.fluid.spacing
     for i, mg in enumerate(m.magnets):
         c = np.array(mg.center, float) + [0.0, 0.0, shift]
