@@ -83,8 +83,10 @@ def test_stencil_reuse_error_is_first_order_in_its_bound_and_resumes_bit_for_bit
     # stencil_reuse = b a step keeps the last fitted stencils while no stencil has deformed by
     # more than b spacings, so the operators' consistency error is of order b and so is the
     # flow's departure from fitting every step. Measured after 60 steps: largest velocity
-    # difference 5.0e-4 (b = 1e-3, 40 steps reused) and 4.4e-3 (b = 1e-2, 57 reused) of the
-    # largest speed. Asserted: below b at each bound, and a ratio of 5-20 between them
+    # difference 3.7e-4 (b = 1e-3, 40 steps reused) and 3.0e-3 (b = 1e-2, 57 reused) of the
+    # largest speed (5.0e-4 and 4.4e-3 before a reused step made its kept stencils exact for
+    # linear fields at the current positions). Asserted: below b at each bound, and a ratio
+    # of 5-20 between them
     # (first order: 10); a run resumed from a checkpoint inside a reuse continues bit for bit
     x = fx.fluid_block(LO, HI, H)
     v = np.zeros_like(x)

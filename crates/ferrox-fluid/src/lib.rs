@@ -8,4 +8,4 @@ pub mod stencil;
 pub mod surface;
 
 pub use sim::{BodyForce, ForceContext, FluidParams, FluidSim, FluidState, PressurePreconditioner, StepReport, TimeStep, COLLISION_DISTANCE, COLLISION_RESTITUTION, FLUID, SSOR_DEFAULT_BLOCKS, SSOR_OMEGA, WALL};
-pub use stencil::{lattice_number_density, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
+pub use stencil::{lattice_number_density, weight, Consistency, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};

@@ -29,7 +29,7 @@
 //! Walls are fixed particles (several layers, so fluid near a wall has a full neighbourhood);
 //! their velocity is zero in every operator (no slip at the wall particles).
 
-use crate::stencil::{lattice_number_density, rows_mut, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
+use crate::stencil::{lattice_number_density, Consistency, rows_mut, weight, NeighbourCache, StencilStats, Stencils, NEIGHBOUR_SKIN};
 use crate::surface;
 use ferrox_core::amg::{Amg, AmgOptions};
 use ferrox_core::sparse::{bicgstab_l, bicgstab_l_mixed_in, bicgstab_l_ssor_in, bicgstab_l_with, BicgstabOptions, CsrMatrix, SsorBuffers, Values32};
@@ -648,6 +648,7 @@ impl FluidSim {
         let needs: Vec<bool> = (0..n).map(|i| fluid[i] && i < n_real).collect();
         let mut st = std::mem::take(&mut self.stencil_buffers);
         let fresh = std::mem::replace(&mut self.stencil_fresh, false);
+        let mut reused = false;
         let sstats = if prm.stencil_reuse > 0.0 {
             let mut at = std::mem::take(&mut self.stencil_at);
             let mut ok = at.len() == n;
@@ -659,6 +660,10 @@ impl FluidSim {
             ok = ok && relative_move(&st, &self.x, &at, &needs) <= prm.stencil_reuse * prm.spacing;
             if ok {
                 self.stencils_reused += 1;
+                // the linear fits' normal matrices at the current positions, so that the
+                // linear gradients stay exact for linear fields (see `refresh_linear`)
+                st.refresh_linear(&self.x);
+                reused = true;
             } else {
                 self.stencil_stats = st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
                 at.clone_from(&self.x);
@@ -670,6 +675,15 @@ impl FluidSim {
             st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours)
         };
         rep.stencil = sstats;
+        // kept stencils: their coefficients' correction to exactness for linear fields at
+        // the current positions (the Laplacians and divergences below; see
+        // `Stencils::linear_consistency`). Empty on a step that fitted.
+        let cons: Vec<Option<Consistency>> = if reused {
+            (0..n).into_par_iter().with_min_len(1024).map(|i| if needs[i] { st.linear_consistency(&self.x, i) } else { None }).collect()
+        } else {
+            Vec::new()
+        };
+        let cons_of = |i: usize| cons.get(i).copied().flatten();
         let t1 = Instant::now();
         let mut info = surface::detect(&self.x, &fluid, &st, self.n0, prm.surface_threshold, prm.spacing);
         (n_real..n).for_each(|g| info.surface[g] = info.surface[origin[g]]);
@@ -742,7 +756,11 @@ impl FluidSim {
                 if !fluid[i] {
                     return;
                 }
-                let lap = if nu > 0.0 { st.vector_laplacian(i, u) } else { [0.0; 3] };
+                let lap = match (nu > 0.0, cons_of(i)) {
+                    (false, _) => [0.0; 3],
+                    (true, None) => st.vector_laplacian(i, u),
+                    (true, Some(c)) => st.vector_laplacian_consistent(&self.x, i, u, &c),
+                };
                 for c in 0..3 {
                     a[c] = nu * lap[c] + g[c] + bf[i][c] / rho;
                 }
@@ -977,12 +995,19 @@ impl FluidSim {
                 // are taken off the right-hand side after it is formed, in list order
                 let (mut div_u, mut div_a) = (0.0, 0.0);
                 let (ui, ai) = (u_div[i], acc_ext[i]);
+                let ci = cons_of(i);
                 row.extend(st.range(i).map(|k| {
                     let j = st.nbr[k] as usize;
-                    let gk = st.grad[k];
+                    let (gk, lk) = match &ci {
+                        None => (st.grad[k], st.lap[k]),
+                        Some(c) => {
+                            let r = st.scaled_offset(&self.x, i, k);
+                            (c.grad(st.grad[k], st.w[k], r), c.lap(st.lap[k], st.w[k], r))
+                        }
+                    };
                     div_u += dot(gk, sub(u_div[j], ui));
                     div_a += dot(gk, sub(acc_ext[j], ai));
-                    (origin[j] as u32, st.lap[k])
+                    (origin[j] as u32, lk)
                 }));
                 rhs = rho / dt * div_u + rho * div_a
                     - beta_n * rho / (dt * dt) * ((info.number_density[i] - self.n0) / self.n0 - COMPRESSION_TOLERANCE).max(0.0);

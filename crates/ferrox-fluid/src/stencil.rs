@@ -98,6 +98,29 @@ pub struct Stencils {
     has_lin: Vec<bool>,
 }
 
+/// The correction of [`Stencils::linear_consistency`] for one particle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Consistency {
+    mu: [f64; 3],
+    lam: [[f64; 3]; 3],
+}
+
+impl Consistency {
+    /// A corrected Laplacian coefficient: `lap` of the entry with weight `w` and scaled
+    /// offset `r`.
+    #[inline]
+    pub fn lap(&self, lap: f64, w: f64, r: Vec3) -> f64 {
+        lap - w * dot(r, self.mu)
+    }
+
+    /// A corrected gradient coefficient.
+    #[inline]
+    pub fn grad(&self, g: Vec3, w: f64, r: Vec3) -> Vec3 {
+        let l = &self.lam;
+        [g[0] + w * dot(l[0], r), g[1] + w * dot(l[1], r), g[2] + w * dot(l[2], r)]
+    }
+}
+
 /// The skin of the fluid's neighbour candidates, as a fraction of the influence radius: the
 /// candidates are searched within (1 + skin) R and serve until a particle has moved skin R / 2.
 /// At 0.1 a step filters 1.33x its neighbours; the dome (speeds of cm/s, dt 2e-5 s) searches
@@ -863,15 +886,102 @@ impl Stencils {
         [b[0] / rad, b[1] / rad, b[2] / rad]
     }
 
+    /// What makes particle i's kept gradient and Laplacian coefficients exact for linear
+    /// fields at the positions `x`, for stencils fitted elsewhere and kept (`stencil_reuse`;
+    /// call [`Stencils::refresh_linear`] with `x` first). Kept coefficients applied to moved
+    /// offsets r_k are consistent to the order of the deformation only: a linear field's
+    /// Laplacian is sum_k lap_k r_k . a, not 0, and its gradient (sum_k g_k r_k^T) a, not a.
+    /// On a pressure with a large static part (rho g z, a magnetic pressure) that is a
+    /// spurious source of about the deformation times that part over a spacing, the
+    /// one-sided coefficients at a surface being the largest. Corrected as
+    /// lap'_k = lap_k - w_k r^_k . mu and g'_k = g_k + Lambda w_k r^_k, with
+    /// r^_k = r_k / R, A = sum_k w_k r^_k r^_k^T (the refreshed linear normal matrix),
+    /// A mu = sum_k lap_k r^_k and Lambda = (I - sum_k g_k r_k^T) A^-1 / R, so that
+    /// sum_k lap'_k r_k = 0 and sum_k g'_k r_k^T = I: a correction along the linear fit's
+    /// own coefficients, of the size of the deformation. None where the particle has no fit
+    /// or its linear fit is not determined.
+    pub fn linear_consistency(&self, x: &[Vec3], i: usize) -> Option<Consistency> {
+        if self.order.get(i).is_none_or(|&o| o == 0) {
+            return None;
+        }
+        let l = self.linear_fit_factor(x, i)?;
+        let rad = self.radius;
+        let inv_rad = 1.0 / rad;
+        let mut mu = [0.0f64; 3];
+        let mut gr = [[0.0f64; 3]; 3];
+        for k in self.range(i) {
+            let r = self.scaled_offset(x, i, k);
+            for a in 0..3 {
+                mu[a] += self.lap[k] * r[a];
+                for b in 0..3 {
+                    gr[a][b] += self.grad[k][a] * r[b];
+                }
+            }
+        }
+        chol_solve(&l, 3, &mut mu);
+        // row a of Lambda: A^-1 (I - G)_a / R (A symmetric), with G = R sum_k g_k r^_k^T
+        let lam: [[f64; 3]; 3] = std::array::from_fn(|a| {
+            let mut ra: [f64; 3] = std::array::from_fn(|b| (a == b) as u8 as f64 - rad * gr[a][b]);
+            chol_solve(&l, 3, &mut ra);
+            [ra[0] * inv_rad, ra[1] * inv_rad, ra[2] * inv_rad]
+        });
+        Some(Consistency { mu, lam })
+    }
+
+    /// The offset of entry k of particle i's list at the positions `x`, over R.
+    #[inline]
+    pub fn scaled_offset(&self, x: &[Vec3], i: usize, k: usize) -> Vec3 {
+        let inv_rad = 1.0 / self.radius;
+        let d = sub(x[self.nbr[k] as usize], x[i]);
+        [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad]
+    }
+
+    /// Particle i's gradient and Laplacian coefficients corrected by
+    /// [`Stencils::linear_consistency`], in list order into `grad` and `lap`; false (both
+    /// left empty) where there is no correction.
+    pub fn consistent_coefficients(&self, x: &[Vec3], i: usize, grad: &mut Vec<Vec3>, lap: &mut Vec<f64>) -> bool {
+        grad.clear();
+        lap.clear();
+        let Some(c) = self.linear_consistency(x, i) else { return false };
+        for k in self.range(i) {
+            let r = self.scaled_offset(x, i, k);
+            lap.push(c.lap(self.lap[k], self.w[k], r));
+            grad.push(c.grad(self.grad[k], self.w[k], r));
+        }
+        true
+    }
+
+    /// The vector Laplacian of [`Stencils::vector_laplacian`] with the coefficients corrected
+    /// by `c` (the positions `x` those of `c`).
+    pub fn vector_laplacian_consistent(&self, x: &[Vec3], i: usize, u: &[Vec3], c: &Consistency) -> Vec3 {
+        let mut l = [0.0; 3];
+        for k in self.range(i) {
+            let j = self.nbr[k] as usize;
+            let lk = c.lap(self.lap[k], self.w[k], self.scaled_offset(x, i, k));
+            for d in 0..3 {
+                l[d] += lk * (u[j][d] - u[i][d]);
+            }
+        }
+        l
+    }
+
     /// Cholesky factor of the linear fit's 3 x 3 normal matrix at particle i (coordinates
     /// scaled by R); None when the fit is not determined.
     ///
-    /// `x` must be the positions the stencils were built from (as for every operator here).
+    /// `x` must be the positions the stencils were built from (as for every operator here),
+    /// or, for kept stencils, those of the last [`Stencils::refresh_linear`].
     fn linear_fit_factor(&self, x: &[Vec3], i: usize) -> Option<[[f64; 3]; 3]> {
         if self.has_lin.get(i) == Some(&true) {
             let mut a = self.lin[i];
             return (self.range(i).len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a);
         }
+        let mut a = self.linear_normal_matrix(x, i);
+        (self.range(i).len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a)
+    }
+
+    /// The linear fit's 3 x 3 normal matrix at particle i summed over its neighbours at the
+    /// positions `x` (coordinates scaled by R), with the stencil's weights.
+    fn linear_normal_matrix(&self, x: &[Vec3], i: usize) -> [[f64; 3]; 3] {
         let inv_rad = 1.0 / self.radius;
         let rng = self.range(i);
         // the sums of the quadratic fit's unfused degree-2 moments (`multi_dot`'s lanes and
@@ -888,8 +998,27 @@ impl Stencils {
             }
         }
         let d: [f64; 6] = std::array::from_fn(|m| (s[m][0] + s[m][1]) + (s[m][2] + s[m][3]));
-        let mut a = [[d[0], d[3], d[4]], [d[3], d[1], d[5]], [d[4], d[5], d[2]]];
-        (rng.len() >= MIN_LINEAR_NEIGHBOURS && cholesky(&mut a, 3)).then_some(a)
+        [[d[0], d[3], d[4]], [d[3], d[1], d[5]], [d[4], d[5], d[2]]]
+    }
+
+    /// Sums the kept linear normal matrices again at the positions `x`, for stencils fitted
+    /// elsewhere and kept (`stencil_reuse`): the linear fits' coefficients
+    /// c_k = A^-1 w_k r_k take their offsets r_k from the current positions, so with A from the
+    /// fit's positions they were exact for linear fields only there (a hydrostatic pressure's
+    /// gradient off by about the stencil's deformation times rho g). With A summed at `x` they
+    /// are exact at `x` for any weights; the kept weights are then merely weights. At the
+    /// fit's own positions this changes nothing, bit for bit.
+    pub fn refresh_linear(&mut self, x: &[Vec3]) {
+        let fresh: Vec<Option<[[f64; 3]; 3]>> = (0..self.has_lin.len())
+            .into_par_iter()
+            .with_min_len(1024)
+            .map(|i| self.has_lin[i].then(|| self.linear_normal_matrix(x, i)))
+            .collect();
+        for (l, f) in self.lin.iter_mut().zip(fresh) {
+            if let Some(f) = f {
+                *l = f;
+            }
+        }
     }
 
     /// Solves the linear fit with the factor `l` for the differences `df(j)` [1/m].
@@ -1009,6 +1138,105 @@ mod tests {
             }
         }
         x
+    }
+
+    #[test]
+    fn kept_stencils_refreshed_give_exact_linear_gradients_where_the_particles_are_now() {
+        // stencils fitted on a jittered cloud, then the cloud strained by 1e-3 and every
+        // particle jittered by up to 1e-3 of a spacing more (a stencil of radius 3.1 spacings
+        // deformed by a few thousandths of a spacing, as `stencil_reuse` lets it), the
+        // stencils kept
+        let h = 1e-3;
+        let x0 = cloud(8, h, 0.5, 11);
+        let needs = vec![true; x0.len()];
+        let (mut st, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
+        let moved = cloud(8, 1e-3 * h, 2.0, 12);
+        let x: Vec<Vec3> = x0.iter().zip(&moved).map(|(p, d)| [p[0] + d[0] - 3.5e-3 * h, p[1] + d[1] - 3.5e-3 * h, p[2] + d[2] - 3.5e-3 * h]).collect();
+        // a hydrostatic-like linear field, 1.4e4 Pa/m downwards plus a small tilt
+        let a = [30.0, -20.0, -1.4e4];
+        let f: Vec<f64> = x.iter().map(|p| a[0] * p[0] + a[1] * p[1] + a[2] * p[2]).collect();
+        let err = |st: &Stencils| {
+            (0..x.len()).map(|i| {
+                let g = st.linear_gradient(&x, i, &f);
+                ((g[0] - a[0]).powi(2) + (g[1] - a[1]).powi(2) + (g[2] - a[2]).powi(2)).sqrt() / 1.4e4
+            }).fold(0.0, f64::max)
+        };
+        // the fit's matrices with the moved offsets: off by about the deformation (measured
+        // 3.9e-3 of the gradient here; asserted above 1e-4)
+        let stale = err(&st);
+        assert!(stale > 1e-4, "stale {stale:e}");
+        st.refresh_linear(&x);
+        // summed again at the current positions: exact to rounding
+        let fresh = err(&st);
+        assert!(fresh < 1e-12, "refreshed {fresh:e}");
+        // and at the fit's own positions the refresh is the fit's matrix, bit for bit
+        let (built, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
+        st.refresh_linear(&x0);
+        assert_eq!(st.lin, built.lin);
+    }
+
+    #[test]
+    fn kept_stencils_corrected_are_exact_for_linear_fields_and_near_the_fit_for_quadratic() {
+        // the deformed cloud of the test above: kept quadratic coefficients against the
+        // corrected ones, on a linear field (exact after correction) and a quadratic one
+        let h = 1e-3;
+        let x0 = cloud(8, h, 0.5, 11);
+        let needs = vec![true; x0.len()];
+        let (mut st, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
+        let moved = cloud(8, 1e-3 * h, 2.0, 12);
+        let x: Vec<Vec3> = x0.iter().zip(&moved).map(|(p, d)| [p[0] + d[0] - 3.5e-3 * h, p[1] + d[1] - 3.5e-3 * h, p[2] + d[2] - 3.5e-3 * h]).collect();
+        st.refresh_linear(&x);
+        let a = [30.0, -20.0, -1.4e4];
+        let lin: Vec<f64> = x.iter().map(|p| a[0] * p[0] + a[1] * p[1] + a[2] * p[2]).collect();
+        // f = 1e6 (x^2 + 2 y^2 - z^2 / 2) + 3e3 x y: Laplacian 1e6 (2 + 4 - 1) = 5e6
+        let quad: Vec<f64> = x.iter().map(|p| 1e6 * (p[0] * p[0] + 2.0 * p[1] * p[1] - 0.5 * p[2] * p[2]) + 3e3 * p[0] * p[1]).collect();
+        let (mut g, mut l) = (Vec::new(), Vec::new());
+        let (mut stale_lap, mut stale_grad, mut fixed_lap, mut fixed_grad, mut quad_lap) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let mut interior = 0;
+        let mut stale_quad = 0.0f64;
+        for i in 0..x.len() {
+            assert!(st.consistent_coefficients(&x, i, &mut g, &mut l), "particle {i}");
+            let rng = st.range(i);
+            let dl = |f: &[f64], k: usize| f[st.nbr[k] as usize] - f[i];
+            let lap_of = |f: &[f64], cs: &[f64]| rng.clone().zip(cs).map(|(k, c)| c * dl(f, k)).sum::<f64>();
+            let grad_of = |f: &[f64], cs: &[Vec3]| rng.clone().zip(cs).fold([0.0; 3], |s, (k, c)| {
+                let d = dl(f, k);
+                [s[0] + c[0] * d, s[1] + c[1] * d, s[2] + c[2] * d]
+            });
+            let err3 = |v: Vec3| ((v[0] - a[0]).powi(2) + (v[1] - a[1]).powi(2) + (v[2] - a[2]).powi(2)).sqrt() / 1.4e4;
+            // the Laplacian of the linear field relative to |a| / h, the scale of one term
+            stale_lap = stale_lap.max(lap_of(&lin, &st.lap[rng.clone()]).abs() * h / 1.4e4);
+            fixed_lap = fixed_lap.max(lap_of(&lin, &l).abs() * h / 1.4e4);
+            stale_grad = stale_grad.max(err3(grad_of(&lin, &st.grad[rng.clone()])));
+            fixed_grad = fixed_grad.max(err3(grad_of(&lin, &g)));
+            // the quadratic field on the interior, whose fits are two-sided
+            let inner = (0..3).all(|d| x0[i][d] > 2.0 * h && x0[i][d] < 5.0 * h);
+            if inner {
+                interior += 1;
+                quad_lap = quad_lap.max((lap_of(&quad, &l) - 5e6).abs() / 5e6);
+                stale_quad = stale_quad.max((lap_of(&quad, &st.lap[rng.clone()]) - 5e6).abs() / 5e6);
+            }
+        }
+        // measured: the kept coefficients give a linear field a Laplacian of up to 0.92 |a| / h
+        // (at the cloud's faces, where one-sided coefficients are large) and a gradient off by
+        // 3.2e-3 of |a|; corrected, both are rounding (1.9e-15, 2.5e-15). On the quadratic
+        // field the interior's Laplacian is off by 2.1e-3 corrected against 7.5e-3 kept (the
+        // deformation's order either way; asserted below 5e-3 and below the kept one's)
+        assert!(stale_lap > 1e-2 && stale_grad > 1e-4, "{stale_lap:e} {stale_grad:e}");
+        assert!(fixed_lap < 1e-11 && fixed_grad < 1e-11, "{fixed_lap:e} {fixed_grad:e}");
+        assert!(interior > 0 && quad_lap < 5e-3 && quad_lap < stale_quad, "{quad_lap:e} {stale_quad:e}");
+        // at the fit's own positions the correction of a quadratic fit is rounding (a
+        // linear fallback's MPS Laplacian is not exact for linear fields, so it changes)
+        let (built, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
+        for i in (0..x0.len()).filter(|&i| built.order[i] == 2 && !built.mps_laplacian[i]) {
+            assert!(built.consistent_coefficients(&x0, i, &mut g, &mut l));
+            for (k, (gk, lk)) in built.range(i).zip(g.iter().zip(&l)) {
+                assert!((lk - built.lap[k]).abs() <= 1e-9 * built.lap[k].abs().max(1.0 / (h * h)));
+                for c in 0..3 {
+                    assert!((gk[c] - built.grad[k][c]).abs() <= 1e-9 / h);
+                }
+            }
+        }
     }
 
     #[test]
