@@ -126,6 +126,30 @@ def test_stencil_reuse_error_is_first_order_in_its_bound_and_resumes_bit_for_bit
                            bounds=((0.0, 0.0, 0.0), (0.06, 0.06, 0.2)))
 
 
+def test_kept_stencils_follow_a_relaxing_tank_as_fitting_every_step_does():
+    # a tank under gravity from a lattice jittered by 5 % of a spacing, at a small fixed step
+    # (particles move ~1e-4 spacing per step), so that its large hydrostatic pressure meets
+    # stencils kept since the fit (39 of 40 steps reused at b = 1e-3). Kept stencils are made
+    # exact for linear fields at the current positions (docs/theory.md, stencil reuse):
+    # after 40 steps the velocities depart from fitting every step by 9.8e-6 of their RMS
+    # (RMS over the particles); uncorrected, as before, by 1.0e-4. Asserted below 3e-5.
+    x = fx.fluid_block(LO, HI, H)
+    x = x + np.random.default_rng(1).uniform(-0.05, 0.05, x.shape) * H
+    w = fx.box_walls(LO, HI, H, layers=3, top=HI[2] + 2 * H)
+
+    def make(b):
+        return fx.FluidSimulation(x, w, spacing=H, dt=2e-5, pressure_tolerance=1e-12, stencil_reuse=b)
+
+    ref = make(0.0)
+    ref.run(steps=40)
+    s = make(1e-3)
+    s.run(steps=40)
+    assert s.timings()["stencil_reuses"] == 39
+    rms = lambda v: np.sqrt((v ** 2).sum(1).mean())  # noqa: E731
+    assert rms(ref.velocities) > 0.0
+    assert rms(s.velocities - ref.velocities) / rms(ref.velocities) < 3e-5
+
+
 def test_reused_multigrid_gives_the_same_flow_and_resumes_bit_for_bit(tmp_path):
     # "amg:3": the hierarchy built at steps 0, 3, 6, ... and reused in between (rows matched
     # by particle). Same pressure equation to 1e-10, so after 7 steps the positions agree with

@@ -313,25 +313,6 @@ pub struct FluidState {
     pub stencil_x: Vec<Vec3>,
 }
 
-/// The largest move of a stencil's neighbour relative to its centre since the stencils were
-/// fitted at `at` [m] (over the particles in `needs`; walls do not move).
-fn relative_move(st: &Stencils, x: &[Vec3], at: &[Vec3], needs: &[bool]) -> f64 {
-    let worst = (0..x.len())
-        .into_par_iter()
-        .with_min_len(1024)
-        .filter(|&i| needs[i])
-        .map(|i| {
-            let di = sub(x[i], at[i]);
-            st.range(i).fold(0.0f64, |m, k| {
-                let j = st.nbr[k] as usize;
-                let d = sub(sub(x[j], at[j]), di);
-                m.max(dot(d, d))
-            })
-        })
-        .reduce(|| 0.0, f64::max);
-    worst.sqrt()
-}
-
 /// Depth of every wall particle behind its wall's surface: half a spacing beyond the outermost
 /// wall particle on its normal line (same normal, within half a spacing of the line, within
 /// `radius`). Walls are fixed, so this is computed once.
@@ -648,22 +629,25 @@ impl FluidSim {
         let needs: Vec<bool> = (0..n).map(|i| fluid[i] && i < n_real).collect();
         let mut st = std::mem::take(&mut self.stencil_buffers);
         let fresh = std::mem::replace(&mut self.stencil_fresh, false);
-        let mut reused = false;
+        // kept stencils: their coefficients' correction to the fit's first moments at the
+        // current positions (the Laplacians and divergences below; see
+        // `Stencils::linear_consistency`). Empty on a step that fitted.
+        let mut cons: Vec<Option<Consistency>> = Vec::new();
         let sstats = if prm.stencil_reuse > 0.0 {
             let mut at = std::mem::take(&mut self.stencil_at);
-            let mut ok = at.len() == n;
+            let ok = at.len() == n;
             if ok && !fresh {
                 // restored from a checkpoint (or a step put back): the stencils the run was
                 // stepping with, fitted again at the positions they were fitted at
                 self.stencil_stats = st.rebuild(&at, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
             }
-            ok = ok && relative_move(&st, &self.x, &at, &needs) <= prm.stencil_reuse * prm.spacing;
-            if ok {
+            // kept while no stencil has deformed by more than the bound since the fit; then
+            // with the linear fits' normal matrices at the current positions and the
+            // corrections (one walk over the lists)
+            let kept = if ok { st.keep_at(&self.x, &at, &needs, prm.stencil_reuse * prm.spacing).1 } else { None };
+            if let Some(c) = kept {
                 self.stencils_reused += 1;
-                // the linear fits' normal matrices at the current positions, so that the
-                // linear gradients stay exact for linear fields (see `refresh_linear`)
-                st.refresh_linear(&self.x);
-                reused = true;
+                cons = c;
             } else {
                 self.stencil_stats = st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours);
                 at.clone_from(&self.x);
@@ -675,14 +659,6 @@ impl FluidSim {
             st.rebuild(&self.x, &needs, prm.radius(), prm.spacing, &mut self.neighbours)
         };
         rep.stencil = sstats;
-        // kept stencils: their coefficients' correction to exactness for linear fields at
-        // the current positions (the Laplacians and divergences below; see
-        // `Stencils::linear_consistency`). Empty on a step that fitted.
-        let cons: Vec<Option<Consistency>> = if reused {
-            (0..n).into_par_iter().with_min_len(1024).map(|i| if needs[i] { st.linear_consistency(&self.x, i) } else { None }).collect()
-        } else {
-            Vec::new()
-        };
         let cons_of = |i: usize| cons.get(i).copied().flatten();
         let t1 = Instant::now();
         let mut info = surface::detect(&self.x, &fluid, &st, self.n0, prm.surface_threshold, prm.spacing);
@@ -756,11 +732,10 @@ impl FluidSim {
                 if !fluid[i] {
                     return;
                 }
-                let lap = match (nu > 0.0, cons_of(i)) {
-                    (false, _) => [0.0; 3],
-                    (true, None) => st.vector_laplacian(i, u),
-                    (true, Some(c)) => st.vector_laplacian_consistent(&self.x, i, u, &c),
-                };
+                // (with kept stencils uncorrected: correcting the viscous Laplacian as the
+                // pressure rows are moved the 1 mm dome's 20 reused steps by 0.6 % of what the
+                // correction of the rows did, for a walk with a gather per entry)
+                let lap = if nu > 0.0 { st.vector_laplacian(i, u) } else { [0.0; 3] };
                 for c in 0..3 {
                     a[c] = nu * lap[c] + g[c] + bf[i][c] / rho;
                 }

@@ -98,6 +98,15 @@ pub struct Stencils {
     has_lin: Vec<bool>,
 }
 
+/// What [`Stencils::keep_at`] sums per particle in its walk over the list.
+#[derive(Debug, Clone, Copy)]
+struct KeptSums {
+    move2: f64,
+    lin: [[f64; 3]; 3],
+    mu: [f64; 3],
+    gr: [[f64; 3]; 3],
+}
+
 /// The correction of [`Stencils::linear_consistency`] for one particle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Consistency {
@@ -886,46 +895,107 @@ impl Stencils {
         [b[0] / rad, b[1] / rad, b[2] / rad]
     }
 
-    /// What makes particle i's kept gradient and Laplacian coefficients exact for linear
-    /// fields at the positions `x`, for stencils fitted elsewhere and kept (`stencil_reuse`;
-    /// call [`Stencils::refresh_linear`] with `x` first). Kept coefficients applied to moved
-    /// offsets r_k are consistent to the order of the deformation only: a linear field's
-    /// Laplacian is sum_k lap_k r_k . a, not 0, and its gradient (sum_k g_k r_k^T) a, not a.
-    /// On a pressure with a large static part (rho g z, a magnetic pressure) that is a
-    /// spurious source of about the deformation times that part over a spacing, the
-    /// one-sided coefficients at a surface being the largest. Corrected as
-    /// lap'_k = lap_k - w_k r^_k . mu and g'_k = g_k + Lambda w_k r^_k, with
-    /// r^_k = r_k / R, A = sum_k w_k r^_k r^_k^T (the refreshed linear normal matrix),
-    /// A mu = sum_k lap_k r^_k and Lambda = (I - sum_k g_k r_k^T) A^-1 / R, so that
-    /// sum_k lap'_k r_k = 0 and sum_k g'_k r_k^T = I: a correction along the linear fit's
-    /// own coefficients, of the size of the deformation. None where the particle has no fit
-    /// or its linear fit is not determined.
-    pub fn linear_consistency(&self, x: &[Vec3], i: usize) -> Option<Consistency> {
-        if self.order.get(i).is_none_or(|&o| o == 0) {
-            return None;
-        }
-        let l = self.linear_fit_factor(x, i)?;
-        let rad = self.radius;
-        let inv_rad = 1.0 / rad;
+    /// What keeps particle i's gradient and Laplacian coefficients, fitted at the positions
+    /// `at` and kept (`stencil_reuse`), as exact for linear fields at the positions `x` as
+    /// they were at `at` (call [`Stencils::refresh_linear`] with `x` first). Kept
+    /// coefficients applied to moved offsets r_k are consistent to the order of the
+    /// deformation only: a quadratic fit's Laplacian of a linear field a . r is
+    /// sum_k lap_k r_k . a, 0 at the fit and not after, and its gradient
+    /// (sum_k g_k r_k^T) a. On a pressure with a large static part (rho g z, a magnetic
+    /// pressure) that is a spurious source of about the deformation times that part over a
+    /// spacing, the one-sided coefficients at a surface being the largest. Corrected as
+    /// lap'_k = lap_k - w_k r^_k . mu and g'_k = g_k + Lambda w_k r^_k, with r^_k = r_k / R at
+    /// `x`, A = sum_k w_k r^_k r^_k^T (the refreshed linear normal matrix),
+    /// A mu = sum_k lap_k (r^_k - r^0_k) and Lambda = -(sum_k g_k (r_k - r0_k)^T) A^-1 / R
+    /// (r0 the offsets at `at`), so that the first moments sum_k lap'_k r_k and
+    /// sum_k g'_k r_k^T at `x` are those the fit had at `at` (0 and I for a quadratic fit;
+    /// the MPS Laplacian of a poor neighbourhood keeps its own): a correction along the
+    /// linear fit's own coefficients, of the size of the deformation, and zero where
+    /// nothing moved. None where the particle has no fit or its linear fit is not
+    /// determined.
+    pub fn linear_consistency(&self, x: &[Vec3], at: &[Vec3], i: usize) -> Option<Consistency> {
+        let k = self.kept_sums(x, at, i);
+        self.consistency_from(i, &k)
+    }
+
+    /// One walk over particle i's list for kept stencils: the largest squared relative move
+    /// of a neighbour since the fit at `at` [m^2], the linear normal matrix at `x` (summed as
+    /// [`Stencils::linear_normal_matrix`] sums it, bit for bit) and the first-moment changes
+    /// sum_k lap_k dr^_k and sum_k g_k dr^_k^T (dr^ the offset's change over R).
+    fn kept_sums(&self, x: &[Vec3], at: &[Vec3], i: usize) -> KeptSums {
+        let inv_rad = 1.0 / self.radius;
+        let di = sub(x[i], at[i]);
+        let mut move2 = 0.0f64;
+        let mut s = [[0.0f64; LANES]; 6];
         let mut mu = [0.0f64; 3];
         let mut gr = [[0.0f64; 3]; 3];
-        for k in self.range(i) {
-            let r = self.scaled_offset(x, i, k);
+        for (q, k) in self.range(i).enumerate() {
+            let j = self.nbr[k] as usize;
+            let d = sub(sub(x[j], at[j]), di);
+            move2 = move2.max(dot(d, d));
+            let dr = [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad];
+            let o = sub(x[j], x[i]);
+            let r = [o[0] * inv_rad, o[1] * inv_rad, o[2] * inv_rad];
+            let wk = self.w[k];
+            let (wx, wy, wz) = (wk * r[0], wk * r[1], wk * r[2]);
+            let l = q % LANES;
+            for (m, (f, g)) in [(wx, r[0]), (wy, r[1]), (wz, r[2]), (wx, r[1]), (wx, r[2]), (wy, r[2])].into_iter().enumerate() {
+                s[m][l] += f * g;
+            }
+            let (lk, gk) = (self.lap[k], self.grad[k]);
             for a in 0..3 {
-                mu[a] += self.lap[k] * r[a];
+                mu[a] += lk * dr[a];
                 for b in 0..3 {
-                    gr[a][b] += self.grad[k][a] * r[b];
+                    gr[a][b] += gk[a] * dr[b];
                 }
             }
         }
+        let d: [f64; 6] = std::array::from_fn(|m| (s[m][0] + s[m][1]) + (s[m][2] + s[m][3]));
+        KeptSums { move2, lin: [[d[0], d[3], d[4]], [d[3], d[1], d[5]], [d[4], d[5], d[2]]], mu, gr }
+    }
+
+    /// The correction of [`Stencils::linear_consistency`] from particle i's kept sums (its
+    /// linear normal matrix already the one at the current positions).
+    fn consistency_from(&self, i: usize, k: &KeptSums) -> Option<Consistency> {
+        if self.order.get(i).is_none_or(|&o| o == 0) || self.range(i).len() < MIN_LINEAR_NEIGHBOURS {
+            return None;
+        }
+        let mut l = k.lin;
+        if !cholesky(&mut l, 3) {
+            return None;
+        }
+        let rad = self.radius;
+        let inv_rad = 1.0 / rad;
+        let mut mu = k.mu;
         chol_solve(&l, 3, &mut mu);
-        // row a of Lambda: A^-1 (I - G)_a / R (A symmetric), with G = R sum_k g_k r^_k^T
+        // row a of Lambda: -A^-1 (R sum_k g_k dr^_k^T)_a / R (A symmetric)
         let lam: [[f64; 3]; 3] = std::array::from_fn(|a| {
-            let mut ra: [f64; 3] = std::array::from_fn(|b| (a == b) as u8 as f64 - rad * gr[a][b]);
+            let mut ra: [f64; 3] = std::array::from_fn(|b| -rad * k.gr[a][b]);
             chol_solve(&l, 3, &mut ra);
             [ra[0] * inv_rad, ra[1] * inv_rad, ra[2] * inv_rad]
         });
         Some(Consistency { mu, lam })
+    }
+
+    /// Kept stencils (fitted at `at`) checked and made consistent at the positions `x` in one
+    /// walk over the fitted particles' lists: the largest relative move of a neighbour since
+    /// the fit [m] and, when it is at most `limit`, the linear normal matrices refreshed at
+    /// `x` ([`Stencils::refresh_linear`]) and each particle's correction
+    /// ([`Stencils::linear_consistency`]), the same bit for bit. Beyond `limit` nothing is
+    /// changed (the stencils are to be fitted again).
+    pub fn keep_at(&mut self, x: &[Vec3], at: &[Vec3], needs: &[bool], limit: f64) -> (f64, Option<Vec<Option<Consistency>>>) {
+        let sums: Vec<Option<KeptSums>> = (0..x.len()).into_par_iter().with_min_len(1024).map(|i| needs[i].then(|| self.kept_sums(x, at, i))).collect();
+        let worst = sums.iter().flatten().fold(0.0f64, |m, k| m.max(k.move2)).sqrt();
+        if !(worst <= limit) {
+            return (worst, None);
+        }
+        for (i, k) in sums.iter().enumerate() {
+            if let (Some(k), true) = (k, self.has_lin.get(i) == Some(&true)) {
+                self.lin[i] = k.lin;
+            }
+        }
+        let cons = (0..x.len()).into_par_iter().with_min_len(1024).map(|i| sums[i].as_ref().and_then(|k| self.consistency_from(i, k))).collect();
+        (worst, Some(cons))
     }
 
     /// The offset of entry k of particle i's list at the positions `x`, over R.
@@ -939,30 +1009,16 @@ impl Stencils {
     /// Particle i's gradient and Laplacian coefficients corrected by
     /// [`Stencils::linear_consistency`], in list order into `grad` and `lap`; false (both
     /// left empty) where there is no correction.
-    pub fn consistent_coefficients(&self, x: &[Vec3], i: usize, grad: &mut Vec<Vec3>, lap: &mut Vec<f64>) -> bool {
+    pub fn consistent_coefficients(&self, x: &[Vec3], at: &[Vec3], i: usize, grad: &mut Vec<Vec3>, lap: &mut Vec<f64>) -> bool {
         grad.clear();
         lap.clear();
-        let Some(c) = self.linear_consistency(x, i) else { return false };
+        let Some(c) = self.linear_consistency(x, at, i) else { return false };
         for k in self.range(i) {
             let r = self.scaled_offset(x, i, k);
             lap.push(c.lap(self.lap[k], self.w[k], r));
             grad.push(c.grad(self.grad[k], self.w[k], r));
         }
         true
-    }
-
-    /// The vector Laplacian of [`Stencils::vector_laplacian`] with the coefficients corrected
-    /// by `c` (the positions `x` those of `c`).
-    pub fn vector_laplacian_consistent(&self, x: &[Vec3], i: usize, u: &[Vec3], c: &Consistency) -> Vec3 {
-        let mut l = [0.0; 3];
-        for k in self.range(i) {
-            let j = self.nbr[k] as usize;
-            let lk = c.lap(self.lap[k], self.w[k], self.scaled_offset(x, i, k));
-            for d in 0..3 {
-                l[d] += lk * (u[j][d] - u[i][d]);
-            }
-        }
-        l
     }
 
     /// Cholesky factor of the linear fit's 3 x 3 normal matrix at particle i (coordinates
@@ -1194,8 +1250,10 @@ mod tests {
         let (mut stale_lap, mut stale_grad, mut fixed_lap, mut fixed_grad, mut quad_lap) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
         let mut interior = 0;
         let mut stale_quad = 0.0f64;
-        for i in 0..x.len() {
-            assert!(st.consistent_coefficients(&x, i, &mut g, &mut l), "particle {i}");
+        // the quadratic fits (an MPS Laplacian, where a neighbourhood is poor, keeps its own
+        // first moment: not exact for linear fields at the fit either)
+        for i in (0..x.len()).filter(|&i| st.order[i] == 2 && !st.mps_laplacian[i]) {
+            assert!(st.consistent_coefficients(&x, &x0, i, &mut g, &mut l), "particle {i}");
             let rng = st.range(i);
             let dl = |f: &[f64], k: usize| f[st.nbr[k] as usize] - f[i];
             let lap_of = |f: &[f64], cs: &[f64]| rng.clone().zip(cs).map(|(k, c)| c * dl(f, k)).sum::<f64>();
@@ -1217,26 +1275,40 @@ mod tests {
                 stale_quad = stale_quad.max((lap_of(&quad, &st.lap[rng.clone()]) - 5e6).abs() / 5e6);
             }
         }
-        // measured: the kept coefficients give a linear field a Laplacian of up to 0.92 |a| / h
-        // (at the cloud's faces, where one-sided coefficients are large) and a gradient off by
-        // 3.2e-3 of |a|; corrected, both are rounding (1.9e-15, 2.5e-15). On the quadratic
-        // field the interior's Laplacian is off by 2.1e-3 corrected against 7.5e-3 kept (the
-        // deformation's order either way; asserted below 5e-3 and below the kept one's)
-        assert!(stale_lap > 1e-2 && stale_grad > 1e-4, "{stale_lap:e} {stale_grad:e}");
+        // measured (the quadratic fits): the kept coefficients give a linear field a
+        // Laplacian of up to 2.4e-3 |a| / h and a gradient off by 2.1e-3 of |a|, the
+        // deformation's order; corrected, both are rounding (8e-15, 5e-15). On the quadratic
+        // field, whose gradient varies, the interior's Laplacian is off by 2.1e-3 corrected
+        // against 7.5e-3 kept (asserted below 5e-3 and below the kept one's)
+        assert!(stale_lap > 1e-4 && stale_grad > 1e-4, "{stale_lap:e} {stale_grad:e}");
         assert!(fixed_lap < 1e-11 && fixed_grad < 1e-11, "{fixed_lap:e} {fixed_grad:e}");
         assert!(interior > 0 && quad_lap < 5e-3 && quad_lap < stale_quad, "{quad_lap:e} {stale_quad:e}");
-        // at the fit's own positions the correction of a quadratic fit is rounding (a
-        // linear fallback's MPS Laplacian is not exact for linear fields, so it changes)
+        // the one-walk check of a step that keeps its stencils gives the same, bit for bit,
+        // and changes nothing when the move exceeds its limit
+        let (unrefreshed, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
+        let mut walked = unrefreshed.clone();
+        let (worst, none) = walked.keep_at(&x, &x0, &needs, 1e-9 * h);
+        assert!(none.is_none() && worst > 1e-3 * h && worst < 2e-2 * h, "{worst:e}");
+        assert_eq!(walked.lin, unrefreshed.lin);
+        let (worst2, cons) = walked.keep_at(&x, &x0, &needs, 1.0);
+        assert_eq!(worst2, worst);
+        let cons = cons.unwrap();
+        assert_eq!(walked.lin, st.lin);
+        for (i, c) in cons.iter().enumerate() {
+            assert_eq!(*c, st.linear_consistency(&x, &x0, i), "particle {i}");
+        }
+        // where nothing moved, the correction is none, bit for bit, for every particle with a
+        // fit (the MPS Laplacians included)
         let (built, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
-        for i in (0..x0.len()).filter(|&i| built.order[i] == 2 && !built.mps_laplacian[i]) {
-            assert!(built.consistent_coefficients(&x0, i, &mut g, &mut l));
-            for (k, (gk, lk)) in built.range(i).zip(g.iter().zip(&l)) {
-                assert!((lk - built.lap[k]).abs() <= 1e-9 * built.lap[k].abs().max(1.0 / (h * h)));
-                for c in 0..3 {
-                    assert!((gk[c] - built.grad[k][c]).abs() <= 1e-9 / h);
-                }
+        let mut fits = 0;
+        for i in 0..x0.len() {
+            if built.consistent_coefficients(&x0, &x0, i, &mut g, &mut l) {
+                fits += 1;
+                assert_eq!(l, built.lap[built.range(i)]);
+                assert_eq!(g, built.grad[built.range(i)]);
             }
         }
+        assert_eq!(fits, (0..x0.len()).filter(|&i| built.order[i] > 0).count());
     }
 
     #[test]
