@@ -98,6 +98,25 @@ pub struct Stencils {
     has_lin: Vec<bool>,
 }
 
+/// Adds neighbour q's weighted second moments (weight `wk`, scaled offset `r`) to the linear
+/// normal matrix's lane sums: the quadratic fit's unfused degree-2 moments in `multi_dot`'s
+/// lanes and order, so that a kept and a summed-again matrix are the same bit for bit.
+#[inline(always)]
+fn add_linear_moments(s: &mut [[f64; LANES]; 6], q: usize, wk: f64, r: Vec3) {
+    let (wx, wy, wz) = (wk * r[0], wk * r[1], wk * r[2]);
+    let l = q % LANES;
+    for (m, (f, g)) in [(wx, r[0]), (wy, r[1]), (wz, r[2]), (wx, r[1]), (wx, r[2]), (wy, r[2])].into_iter().enumerate() {
+        s[m][l] += f * g;
+    }
+}
+
+/// The symmetric 3 x 3 matrix of [`add_linear_moments`]' lane sums.
+#[inline(always)]
+fn linear_moments_matrix(s: &[[f64; LANES]; 6]) -> [[f64; 3]; 3] {
+    let d: [f64; 6] = std::array::from_fn(|m| (s[m][0] + s[m][1]) + (s[m][2] + s[m][3]));
+    [[d[0], d[3], d[4]], [d[3], d[1], d[5]], [d[4], d[5], d[2]]]
+}
+
 /// What [`Stencils::keep_at`] sums per particle in its walk over the list.
 #[derive(Debug, Clone, Copy)]
 struct KeptSums {
@@ -936,12 +955,7 @@ impl Stencils {
             let dr = [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad];
             let o = sub(x[j], x[i]);
             let r = [o[0] * inv_rad, o[1] * inv_rad, o[2] * inv_rad];
-            let wk = self.w[k];
-            let (wx, wy, wz) = (wk * r[0], wk * r[1], wk * r[2]);
-            let l = q % LANES;
-            for (m, (f, g)) in [(wx, r[0]), (wy, r[1]), (wz, r[2]), (wx, r[1]), (wx, r[2]), (wy, r[2])].into_iter().enumerate() {
-                s[m][l] += f * g;
-            }
+            add_linear_moments(&mut s, q, self.w[k], r);
             let (lk, gk) = (self.lap[k], self.grad[k]);
             for a in 0..3 {
                 mu[a] += lk * dr[a];
@@ -950,8 +964,7 @@ impl Stencils {
                 }
             }
         }
-        let d: [f64; 6] = std::array::from_fn(|m| (s[m][0] + s[m][1]) + (s[m][2] + s[m][3]));
-        KeptSums { move2, lin: [[d[0], d[3], d[4]], [d[3], d[1], d[5]], [d[4], d[5], d[2]]], mu, gr }
+        KeptSums { move2, lin: linear_moments_matrix(&s), mu, gr }
     }
 
     /// The correction of [`Stencils::linear_consistency`] from particle i's kept sums (its
@@ -1046,15 +1059,9 @@ impl Stencils {
         for (q, k) in rng.clone().enumerate() {
             let d = sub(x[self.nbr[k] as usize], x[i]);
             let r = [d[0] * inv_rad, d[1] * inv_rad, d[2] * inv_rad];
-            let wk = self.w[k];
-            let (wx, wy, wz) = (wk * r[0], wk * r[1], wk * r[2]);
-            let l = q % LANES;
-            for (m, (f, g)) in [(wx, r[0]), (wy, r[1]), (wz, r[2]), (wx, r[1]), (wx, r[2]), (wy, r[2])].into_iter().enumerate() {
-                s[m][l] += f * g;
-            }
+            add_linear_moments(&mut s, q, self.w[k], r);
         }
-        let d: [f64; 6] = std::array::from_fn(|m| (s[m][0] + s[m][1]) + (s[m][2] + s[m][3]));
-        [[d[0], d[3], d[4]], [d[3], d[1], d[5]], [d[4], d[5], d[2]]]
+        linear_moments_matrix(&s)
     }
 
     /// Sums the kept linear normal matrices again at the positions `x`, for stencils fitted
@@ -1196,18 +1203,23 @@ mod tests {
         x
     }
 
+    /// A jittered cloud of spacing `h` where stencils are fitted, and the same cloud strained
+    /// by 1e-3 with every particle jittered by up to 1e-3 of a spacing more (a stencil of
+    /// radius 3.1 spacings deformed by a few thousandths of a spacing, as `stencil_reuse`
+    /// lets it), where they are kept.
+    fn fitted_and_deformed(h: f64) -> (Vec<Vec3>, Vec<Vec3>) {
+        let x0 = cloud(8, h, 0.5, 11);
+        let moved = cloud(8, 1e-3 * h, 2.0, 12);
+        let x = x0.iter().zip(&moved).map(|(p, d)| [p[0] + d[0] - 3.5e-3 * h, p[1] + d[1] - 3.5e-3 * h, p[2] + d[2] - 3.5e-3 * h]).collect();
+        (x0, x)
+    }
+
     #[test]
     fn kept_stencils_refreshed_give_exact_linear_gradients_where_the_particles_are_now() {
-        // stencils fitted on a jittered cloud, then the cloud strained by 1e-3 and every
-        // particle jittered by up to 1e-3 of a spacing more (a stencil of radius 3.1 spacings
-        // deformed by a few thousandths of a spacing, as `stencil_reuse` lets it), the
-        // stencils kept
         let h = 1e-3;
-        let x0 = cloud(8, h, 0.5, 11);
+        let (x0, x) = fitted_and_deformed(h);
         let needs = vec![true; x0.len()];
         let (mut st, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
-        let moved = cloud(8, 1e-3 * h, 2.0, 12);
-        let x: Vec<Vec3> = x0.iter().zip(&moved).map(|(p, d)| [p[0] + d[0] - 3.5e-3 * h, p[1] + d[1] - 3.5e-3 * h, p[2] + d[2] - 3.5e-3 * h]).collect();
         // a hydrostatic-like linear field, 1.4e4 Pa/m downwards plus a small tilt
         let a = [30.0, -20.0, -1.4e4];
         let f: Vec<f64> = x.iter().map(|p| a[0] * p[0] + a[1] * p[1] + a[2] * p[2]).collect();
@@ -1233,14 +1245,12 @@ mod tests {
 
     #[test]
     fn kept_stencils_corrected_are_exact_for_linear_fields_and_near_the_fit_for_quadratic() {
-        // the deformed cloud of the test above: kept quadratic coefficients against the
-        // corrected ones, on a linear field (exact after correction) and a quadratic one
+        // kept quadratic coefficients against the corrected ones, on a linear field (exact
+        // after correction) and a quadratic one
         let h = 1e-3;
-        let x0 = cloud(8, h, 0.5, 11);
+        let (x0, x) = fitted_and_deformed(h);
         let needs = vec![true; x0.len()];
         let (mut st, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
-        let moved = cloud(8, 1e-3 * h, 2.0, 12);
-        let x: Vec<Vec3> = x0.iter().zip(&moved).map(|(p, d)| [p[0] + d[0] - 3.5e-3 * h, p[1] + d[1] - 3.5e-3 * h, p[2] + d[2] - 3.5e-3 * h]).collect();
         st.refresh_linear(&x);
         let a = [30.0, -20.0, -1.4e4];
         let lin: Vec<f64> = x.iter().map(|p| a[0] * p[0] + a[1] * p[1] + a[2] * p[2]).collect();
