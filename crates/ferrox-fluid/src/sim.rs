@@ -732,9 +732,10 @@ impl FluidSim {
                 if !fluid[i] {
                     return;
                 }
-                // (with kept stencils uncorrected: correcting the viscous Laplacian as the
-                // pressure rows are moved the 1 mm dome's 20 reused steps by 0.6 % of what the
-                // correction of the rows did, for a walk with a gather per entry)
+                // (kept stencils are not corrected here: correcting the viscous Laplacian as
+                // the pressure rows are corrected changed the 1 mm dome's 20 kept steps by
+                // 0.6 % of what the rows' correction did, and cost a walk with a gather per
+                // entry)
                 let lap = if nu > 0.0 { st.vector_laplacian(i, u) } else { [0.0; 3] };
                 for c in 0..3 {
                     a[c] = nu * lap[c] + g[c] + bf[i][c] / rho;
