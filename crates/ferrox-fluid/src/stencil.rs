@@ -916,7 +916,7 @@ impl Stencils {
 
     /// What keeps particle i's gradient and Laplacian coefficients, fitted at the positions
     /// `at` and kept (`stencil_reuse`), as exact for linear fields at the positions `x` as
-    /// they were at `at` (call [`Stencils::refresh_linear`] with `x` first). Kept
+    /// they were at `at` (the linear normal matrix is summed at `x` here). Kept
     /// coefficients applied to moved offsets r_k are consistent to the order of the
     /// deformation only: a quadratic fit's Laplacian of a linear field a . r is
     /// sum_k lap_k r_k . a, 0 at the fit and not after, and its gradient
@@ -924,7 +924,7 @@ impl Stencils {
     /// pressure) that is a spurious source of about the deformation times that part over a
     /// spacing, the one-sided coefficients at a surface being the largest. Corrected as
     /// lap'_k = lap_k - w_k r^_k . mu and g'_k = g_k + Lambda w_k r^_k, with r^_k = r_k / R at
-    /// `x`, A = sum_k w_k r^_k r^_k^T (the refreshed linear normal matrix),
+    /// `x`, A = sum_k w_k r^_k r^_k^T (the linear normal matrix at `x`),
     /// A mu = sum_k lap_k (r^_k - r^0_k) and Lambda = -(sum_k g_k (r_k - r0_k)^T) A^-1 / R
     /// (r0 the offsets at `at`), so that the first moments sum_k lap'_k r_k and
     /// sum_k g'_k r_k^T at `x` are those the fit had at `at` (0 and I for a quadratic fit;
