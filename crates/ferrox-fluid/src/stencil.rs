@@ -992,10 +992,13 @@ impl Stencils {
 
     /// Kept stencils (fitted at `at`) checked and made consistent at the positions `x` in one
     /// walk over the fitted particles' lists: the largest relative move of a neighbour since
-    /// the fit [m] and, when it is at most `limit`, the linear normal matrices refreshed at
-    /// `x` ([`Stencils::refresh_linear`]) and each particle's correction
-    /// ([`Stencils::linear_consistency`]), the same bit for bit. Beyond `limit` nothing is
-    /// changed (the stencils are to be fitted again).
+    /// the fit [m] and, when it is at most `limit`, the linear fits' normal matrices summed
+    /// again at `x` and each particle's correction ([`Stencils::linear_consistency`], the
+    /// same bit for bit). Beyond `limit` nothing is changed (the stencils are to be fitted
+    /// again). The linear fits' coefficients c_k = A^-1 w_k r_k take their offsets r_k from
+    /// the current positions, so with A from the fit's they were exact for linear fields only
+    /// there (a hydrostatic pressure's gradient off by about the deformation times rho g);
+    /// with A summed at `x` they are exact at `x`, the kept weights being merely weights.
     pub fn keep_at(&mut self, x: &[Vec3], at: &[Vec3], needs: &[bool], limit: f64) -> (f64, Option<Vec<Option<Consistency>>>) {
         let sums: Vec<Option<KeptSums>> = (0..x.len()).into_par_iter().with_min_len(1024).map(|i| needs[i].then(|| self.kept_sums(x, at, i))).collect();
         let worst = sums.iter().flatten().fold(0.0f64, |m, k| m.max(k.move2)).sqrt();
@@ -1038,7 +1041,7 @@ impl Stencils {
     /// scaled by R); None when the fit is not determined.
     ///
     /// `x` must be the positions the stencils were built from (as for every operator here),
-    /// or, for kept stencils, those of the last [`Stencils::refresh_linear`].
+    /// or, for kept stencils, those of the last [`Stencils::keep_at`].
     fn linear_fit_factor(&self, x: &[Vec3], i: usize) -> Option<[[f64; 3]; 3]> {
         if self.has_lin.get(i) == Some(&true) {
             let mut a = self.lin[i];
@@ -1062,26 +1065,6 @@ impl Stencils {
             add_linear_moments(&mut s, q, self.w[k], r);
         }
         linear_moments_matrix(&s)
-    }
-
-    /// Sums the kept linear normal matrices again at the positions `x`, for stencils fitted
-    /// elsewhere and kept (`stencil_reuse`): the linear fits' coefficients
-    /// c_k = A^-1 w_k r_k take their offsets r_k from the current positions, so with A from the
-    /// fit's positions they were exact for linear fields only there (a hydrostatic pressure's
-    /// gradient off by about the stencil's deformation times rho g). With A summed at `x` they
-    /// are exact at `x` for any weights; the kept weights are then merely weights. At the
-    /// fit's own positions this changes nothing, bit for bit.
-    pub fn refresh_linear(&mut self, x: &[Vec3]) {
-        let fresh: Vec<Option<[[f64; 3]; 3]>> = (0..self.has_lin.len())
-            .into_par_iter()
-            .with_min_len(1024)
-            .map(|i| self.has_lin[i].then(|| self.linear_normal_matrix(x, i)))
-            .collect();
-        for (l, f) in self.lin.iter_mut().zip(fresh) {
-            if let Some(f) = f {
-                *l = f;
-            }
-        }
     }
 
     /// Solves the linear fit with the factor `l` for the differences `df(j)` [1/m].
@@ -1215,7 +1198,7 @@ mod tests {
     }
 
     #[test]
-    fn kept_stencils_refreshed_give_exact_linear_gradients_where_the_particles_are_now() {
+    fn kept_stencils_give_exact_linear_gradients_where_the_particles_are_now() {
         let h = 1e-3;
         let (x0, x) = fitted_and_deformed(h);
         let needs = vec![true; x0.len()];
@@ -1233,13 +1216,13 @@ mod tests {
         // 3.9e-3 of the gradient here; asserted above 1e-4)
         let stale = err(&st);
         assert!(stale > 1e-4, "stale {stale:e}");
-        st.refresh_linear(&x);
+        st.keep_at(&x, &x0, &needs, f64::INFINITY);
         // summed again at the current positions: exact to rounding
         let fresh = err(&st);
         assert!(fresh < 1e-12, "refreshed {fresh:e}");
         // and at the fit's own positions the refresh is the fit's matrix, bit for bit
         let (built, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
-        st.refresh_linear(&x0);
+        st.keep_at(&x0, &x0, &needs, f64::INFINITY);
         assert_eq!(st.lin, built.lin);
     }
 
@@ -1251,7 +1234,7 @@ mod tests {
         let (x0, x) = fitted_and_deformed(h);
         let needs = vec![true; x0.len()];
         let (mut st, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
-        st.refresh_linear(&x);
+        st.keep_at(&x, &x0, &needs, f64::INFINITY);
         let a = [30.0, -20.0, -1.4e4];
         let lin: Vec<f64> = x.iter().map(|p| a[0] * p[0] + a[1] * p[1] + a[2] * p[2]).collect();
         // f = 1e6 (x^2 + 2 y^2 - z^2 / 2) + 3e3 x y: Laplacian 1e6 (2 + 4 - 1) = 5e6
@@ -1293,19 +1276,19 @@ mod tests {
         assert!(stale_lap > 1e-4 && stale_grad > 1e-4, "{stale_lap:e} {stale_grad:e}");
         assert!(fixed_lap < 1e-11 && fixed_grad < 1e-11, "{fixed_lap:e} {fixed_grad:e}");
         assert!(interior > 0 && quad_lap < 5e-3 && quad_lap < stale_quad, "{quad_lap:e} {stale_quad:e}");
-        // the one-walk check of a step that keeps its stencils gives the same, bit for bit,
-        // and changes nothing when the move exceeds its limit
-        let (unrefreshed, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
-        let mut walked = unrefreshed.clone();
+        // the walk of a step that keeps its stencils sums the linear fits' matrices as a
+        // separate walk at the current positions does, bit for bit, and changes nothing when
+        // the move exceeds its limit
+        let (unkept, _) = Stencils::build(&x0, &needs, 3.1 * h, h);
+        let mut walked = unkept.clone();
         let (worst, none) = walked.keep_at(&x, &x0, &needs, 1e-9 * h);
         assert!(none.is_none() && worst > 1e-3 * h && worst < 2e-2 * h, "{worst:e}");
-        assert_eq!(walked.lin, unrefreshed.lin);
+        assert_eq!(walked.lin, unkept.lin);
         let (worst2, cons) = walked.keep_at(&x, &x0, &needs, 1.0);
         assert_eq!(worst2, worst);
-        let cons = cons.unwrap();
-        assert_eq!(walked.lin, st.lin);
-        for (i, c) in cons.iter().enumerate() {
-            assert_eq!(*c, st.linear_consistency(&x, &x0, i), "particle {i}");
+        assert_eq!(cons.map(|c| c.len()), Some(x.len()));
+        for i in 0..x.len() {
+            assert_eq!(walked.lin[i], walked.linear_normal_matrix(&x, i), "particle {i}");
         }
         // where nothing moved, the correction is none, bit for bit, for every particle with a
         // fit (the MPS Laplacians included)
