@@ -14,7 +14,9 @@ package (`lammps`, its GRANULAR package) with `pair_style gran/hooke/history` an
 2 threads (ferrox, rayon) or MPI processes (LIGGGHTS, LAMMPS); medians of --repeats runs.
 The bed is handed to all three in lattice order; ferrox's `DEMSimulation` puts it in cell order
 itself, the peers sort by spatial bins every 1000 steps by default (`atom_modify sort`).
-Writes results/dem_settling.json and .md.
+Each row also carries the hypervisor's steal share of the machine's CPU time during each
+code's runs (median; `machine_load`): on a shared virtual machine a large or uneven steal makes
+the ratios unreliable. Writes results/dem_settling.json and .md.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from machine_load import CpuShares  # noqa: E402
 R, RHO, K, E, MU, DT = 0.25e-3, 7780.0, 800.0, 0.6, 0.8, 4e-6
 
 
@@ -206,14 +210,22 @@ def main():
     for n, steps in zip(a.sizes, a.steps + a.steps[-1:] * len(a.sizes)):
         for threads in (1, 2):
             times = {"ferrox": []} | {name: [] for _, name in peers}
+            # the hypervisor's share of the machine's CPU time during each run [%] (`machine_load`)
+            steal = {name: [] for name in times}
             for _ in range(a.repeats):  # interleaved, so that the machine's drift hits all alike
                 env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
-                out = subprocess.run([sys.executable, __file__, "--child", str(n), str(steps)], env=env,
-                                     capture_output=True, text=True, check=True)
+                with CpuShares() as load:
+                    out = subprocess.run([sys.executable, __file__, "--child", str(n), str(steps)], env=env,
+                                         capture_output=True, text=True, check=True)
+                steal["ferrox"].append(load.shares.get("steal", float("nan")))
                 times["ferrox"].append(json.loads(out.stdout.strip().splitlines()[-1])["seconds"])
                 for code, name in peers:
-                    times[name].append(peer_run(code, n, steps, threads))
+                    with CpuShares() as load:
+                        times[name].append(peer_run(code, n, steps, threads))
+                    steal[name].append(load.shares.get("steal", float("nan")))
             row = {"n": n, "steps": steps, "threads": threads}
+            for name, st in steal.items():
+                row[f"{name}_steal_percent"] = statistics.median(st)
             f = statistics.median(times["ferrox"])
             for name, ts in times.items():
                 t = statistics.median(ts)
@@ -229,12 +241,13 @@ def main():
     (HERE / "results" / "dem_settling.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     names = [name for _, name in peers]
     head = "| particles | steps | threads/procs | ferrox | " + " | ".join(names) + " | " + \
-        " | ".join(f"ferrox / {nm}" for nm in names) + " |"
-    lines = [head, "|" + "---|" * (4 + 2 * len(names))]
+        " | ".join(f"ferrox / {nm}" for nm in names) + " | steal (ferrox / " + " / ".join(names) + ") |"
+    lines = [head, "|" + "---|" * (5 + 2 * len(names))]
     for r in rows:
         lines.append(f"| {r['n']} | {r['steps']} | {r['threads']} | {r['ferrox_Mps']:.2f} | "
                      + " | ".join(f"{r[nm + '_Mps']:.2f}" for nm in names) + " | "
-                     + " | ".join(f"{r['ratio_' + nm]:.2f}x" for nm in names) + " |")
+                     + " | ".join(f"{r['ratio_' + nm]:.2f}x" for nm in names) + " | "
+                     + " / ".join(f"{r[nm + '_steal_percent']:.0f}" for nm in ["ferrox", *names]) + " % |")
     (HERE / "results" / "dem_settling.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

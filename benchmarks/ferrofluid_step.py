@@ -9,7 +9,9 @@ parameter study's 12 x 2500 steps, and how the study divides across Dask workers
                                          [--set fluid.radius_factor=2.6 --out NAME]
 
 Writes benchmarks/results/ferrofluid_step.json and .md (ferrofluid_step_smooth.* with
-``--grouping smooth``: the magnetic solve's voxels filled by trilinear weights).
+``--grouping smooth``: the magnetic solve's voxels filled by trilinear weights). Each row carries
+the hypervisor's steal share of the machine's CPU time over the steps (median; `machine_load`):
+on a shared virtual machine a step time is worth reading only beside it.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from each_in_process import run_each  # noqa: E402
+from machine_load import CpuShares  # noqa: E402
 ROOT = HERE.parent
 
 
@@ -42,10 +45,13 @@ def one(spacing: float, steps: int, grouping: str = "bin", sets: list[str] | Non
     keys = ["stencils", "surface", "assembly", "pressure_solve", "update"]
     per, split = [], []
     last, mlast = sim.timings(), sim.magnetic_stats()
+    steal = []
     for _ in range(steps):
         t = time.perf_counter()
-        sim.run(steps=1)
+        with CpuShares() as load:
+            sim.run(steps=1)
         per.append(time.perf_counter() - t)
+        steal.append(load.shares.get("steal", float("nan")))
         now, mnow = sim.timings(), sim.magnetic_stats()
         d = {k: now[k] - last[k] for k in keys}
         d["magnetic_solve"] = mnow["solve_seconds"] - mlast.get("solve_seconds", 0.0)
@@ -60,6 +66,8 @@ def one(spacing: float, steps: int, grouping: str = "bin", sets: list[str] | Non
             "gmres_iterations": ms["iterations"], "setup_s": setup, "steps": steps, "s_per_step": med(per),
             **{f"{k}_s": med([s[k] for s in split]) for k in keys + ["magnetic_solve", "force"]},
             "pressure_iterations": med([s["its"] for s in split]),
+            # the hypervisor's share of the machine's CPU time during the steps [%]
+            "steal_percent": med(steal), "steal_percent_max": float(np.max(steal[1:] if len(steal) > 1 else steal)),
             "threads": os.environ.get("RAYON_NUM_THREADS", str(os.cpu_count())),
             "peak_rss_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
@@ -83,17 +91,18 @@ def main():
     name = a.out or ("ferrofluid_step" + ("" if a.grouping == "bin" else "_smooth"))
     (res / f"{name}.json").write_text(json.dumps(rows, indent=1))
     lines = ["| spacing | fluid | walls | voxels | s/step | stencils | surface | assembly | pressure solve | update | "
-             "magnetic solve | force | peak RSS | dome 5000 steps | study 12 x 2500 steps |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "magnetic solve | force | peak RSS | steal | dome 5000 steps | study 12 x 2500 steps |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['spacing_m'] * 1e3:g} mm | failed | | | | | | | | | | | | | |")
+            lines.append(f"| {r['spacing_m'] * 1e3:g} mm | failed | | | | | | | | | | | | | | |")
             continue
         dome_h = 5000 * r["s_per_step"] / 3600
         study_h = 12 * 2500 * r["s_per_step"] / 3600
         lines.append(f"| {r['spacing_m'] * 1e3:g} mm | {r['fluid']} | {r['walls']} | {r['voxels']} | {r['s_per_step']:.2f} | "
                      f"{r['stencils_s']:.2f} | {r['surface_s']:.2f} | {r['assembly_s']:.2f} | {r['pressure_solve_s']:.2f} | "
                      f"{r['update_s']:.2f} | {r['magnetic_solve_s']:.2f} | {r['force_s']:.3f} | {r['peak_rss_MiB']:.0f} MiB | "
+                     f"{r.get('steal_percent', float('nan')):.0f} % | "
                      f"{dome_h:.1f} h | {study_h:.0f} h |")
     (res / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
