@@ -226,6 +226,7 @@ def main():
             row = {"n": n, "steps": steps, "threads": threads}
             for name, st in steal.items():
                 row[f"{name}_steal_percent"] = statistics.median(st)
+                row[f"{name}_steal_runs"] = st
             f = statistics.median(times["ferrox"])
             for name, ts in times.items():
                 t = statistics.median(ts)
