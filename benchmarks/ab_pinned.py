@@ -20,6 +20,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -37,13 +38,19 @@ def figure(out: str, key: str) -> float:
 
 def pair(a: str, b: str, cpu_a: int, cpu_b: int, key: str) -> tuple[float, float, float]:
     env = dict(os.environ, RAYON_NUM_THREADS="1")
-    with CpuShares() as load:
-        pa = subprocess.Popen(["taskset", "-c", str(cpu_a), "bash", "-c", a], stdout=subprocess.PIPE, text=True, env=env)
-        pb = subprocess.Popen(["taskset", "-c", str(cpu_b), "bash", "-c", b], stdout=subprocess.PIPE, text=True, env=env)
-        oa, ob = pa.communicate()[0], pb.communicate()[0]
-    if pa.returncode or pb.returncode:
-        raise RuntimeError(f"a command failed (A rc {pa.returncode}, B rc {pb.returncode})")
-    return figure(oa, key), figure(ob, key), load.shares.get("steal", float("nan"))
+    # each command's output into a file of its own: a pipe read only after the other command
+    # ends could fill and stall the second command, which would then be timed waiting
+    with tempfile.TemporaryFile("w+") as fa, tempfile.TemporaryFile("w+") as fb:
+        with CpuShares() as load:
+            pa = subprocess.Popen(["taskset", "-c", str(cpu_a), "bash", "-c", a], stdout=fa, text=True, env=env)
+            pb = subprocess.Popen(["taskset", "-c", str(cpu_b), "bash", "-c", b], stdout=fb, text=True, env=env)
+            pa.wait()
+            pb.wait()
+        if pa.returncode or pb.returncode:
+            raise RuntimeError(f"a command failed (A rc {pa.returncode}, B rc {pb.returncode})")
+        fa.seek(0)
+        fb.seek(0)
+        return figure(fa.read(), key), figure(fb.read(), key), load.shares.get("steal", float("nan"))
 
 
 def main():
