@@ -129,6 +129,10 @@ pub struct Simulation {
     /// Set when the last force evaluation also did the next step's kick-drift (the fused
     /// pass of [`Self::run`]): that step's largest squared displacement.
     drifted: Option<f64>,
+    /// The packed records the closing pass writes while the pair pass still reads
+    /// `near` / `motion` ([`pair_slabs_flow`]); swapped with them after it.
+    near_next: Vec<Near>,
+    motion_next: Vec<Motion>,
 }
 
 /// What a pair reads first of each particle: position and radius.
@@ -167,6 +171,183 @@ fn split_at_offsets<'a, T>(mut v: &'a mut [T], offsets: &[usize]) -> Vec<&'a mut
         v = b;
     }
     out
+}
+
+/// What one slab of the pair pass returns: its forces on the walls, and whether its owners'
+/// forces are all finite.
+type SlabOut = (Vec<Vec3>, bool);
+
+/// A pointer that may cross threads: the slab tasks of [`pair_slabs_flow`] each rebuild their
+/// own disjoint (or, between dependent tasks, ordered) windows of the arrays from it.
+#[derive(Clone, Copy)]
+struct SendPtr<T>(*mut T);
+// SAFETY: only used by `pair_slabs_flow`, whose tasks touch windows that are disjoint or
+// ordered by the done flags (see there)
+unsafe impl<T> Send for SendPtr<T> {}
+unsafe impl<T> Sync for SendPtr<T> {}
+
+/// The closing pass that [`pair_slabs_flow`] runs as well, slab by slab: the arrays it
+/// writes ([`gather_drift_chunk`]'s), the packed records into second buffers (the pair tasks
+/// still running read the current ones).
+struct FlowDrift<'a, 'b> {
+    inp: &'a GatherIn<'a>,
+    dr: &'a DriftIn<'a>,
+    x: &'b mut [Vec3],
+    v: &'b mut [Vec3],
+    w: &'b mut [Vec3],
+    q: &'b mut [[f64; 4]],
+    ne: &'b mut [Near],
+    mo: &'b mut [Motion],
+}
+
+/// The pair pass's two phases as one list of tasks taken in order by every thread of the pool:
+/// the even slabs, then the odd ones, an odd slab s starting as soon as the even slabs s - 1
+/// and s + 1 (the ones whose windows overlap its own) are done, instead of after the whole
+/// first phase; then, with `drift`, the closing pass in pieces of each slab, a piece of slab
+/// t starting when the slabs t - 1 and t (the only ones writing its forces) are done. Each
+/// particle's force is summed in the same order as with a barrier between the phases (its own
+/// even slab, or the even slab before, first; then the odd one), so the result is the same
+/// bit for bit, for any thread count. Returns each slab's wall forces and finite flag in the
+/// phases' order (even slabs, then odd) and the closing pass's largest squared displacement.
+///
+/// Why not rayon's parallel iterators: with ~5 slabs a phase (the 1e5 bed's list reaches a
+/// layer of cells, n / 10 particles) the barrier between the phases left one of two threads
+/// idle ~10 % of the pass, measured; rayon has no dependency scheduling to fill that.
+#[allow(clippy::too_many_arguments)]
+fn pair_slabs_flow(ctx: &PairPass, sl: usize, nslabs: usize, shear: &mut [Vec3], act: &mut [bool], wsh: &mut [Vec3], force: &mut [Vec3], torque: &mut [Vec3], drift: Option<FlowDrift>) -> (Vec<SlabOut>, f64) {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::Mutex;
+    let n = force.len();
+    let nw = ctx.walls.len();
+    let soff = |s: usize| (s * sl).min(n);
+    // tasks in the order they are taken: the even slabs, then the odd ones, then the pieces
+    // of the closing pass (slab, first particle, end)
+    let order: Vec<usize> = (0..nslabs).step_by(2).chain((1..nslabs).step_by(2)).collect();
+    let pieces: Vec<(usize, usize, usize)> = if drift.is_some() {
+        (0..nslabs).flat_map(|t| (soff(t)..soff(t + 1)).step_by(CHUNK).map(move |a| (t, a, (a + CHUNK).min(soff(t + 1))))).collect()
+    } else {
+        Vec::new()
+    };
+    let tasks = order.len() + pieces.len();
+    let next = AtomicUsize::new(0);
+    let done: Vec<AtomicBool> = (0..nslabs).map(|_| AtomicBool::new(false)).collect();
+    // set by a task that panics, so that the tasks waiting for it stop instead of waiting
+    // forever (the panic then reaches the caller through rayon)
+    let failed = AtomicBool::new(false);
+    struct OnPanic<'f>(&'f AtomicBool);
+    impl Drop for OnPanic<'_> {
+        fn drop(&mut self) {
+            if std::thread::panicking() {
+                self.0.store(true, Ordering::Release);
+            }
+        }
+    }
+    let wait = |d: usize| {
+        let mut spins = 0u32;
+        while !done[d].load(Ordering::Acquire) {
+            if failed.load(Ordering::Acquire) {
+                panic!("a pair-pass task this one waits for panicked");
+            }
+            spins += 1;
+            if spins < 256 {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    };
+    let results: Vec<Mutex<Option<SlabOut>>> = (0..nslabs).map(|_| Mutex::new(None)).collect();
+    let (p_sh, p_act, p_wsh, p_fo, p_to) = (SendPtr(shear.as_mut_ptr()), SendPtr(act.as_mut_ptr()), SendPtr(wsh.as_mut_ptr()), SendPtr(force.as_mut_ptr()), SendPtr(torque.as_mut_ptr()));
+    let dptr = drift.map(|d| (d.inp, d.dr, SendPtr(d.x.as_mut_ptr()), SendPtr(d.v.as_mut_ptr()), SendPtr(d.w.as_mut_ptr()), SendPtr(d.q.as_mut_ptr()), SendPtr(d.ne.as_mut_ptr()), SendPtr(d.mo.as_mut_ptr())));
+    let workers = rayon::current_num_threads().min(tasks).max(1);
+    let work = |_w: usize| -> f64 {
+        let (p_sh, p_act, p_wsh, p_fo, p_to) = (p_sh, p_act, p_wsh, p_fo, p_to);
+        let _guard = OnPanic(&failed);
+        let mut moved2 = 0.0f64;
+        loop {
+            let t = next.fetch_add(1, Ordering::Relaxed);
+            if t >= tasks {
+                break;
+            }
+            if t >= order.len() {
+                let (sl_t, a, b) = pieces[t - order.len()];
+                // every pair task comes first in the order, taken by a running thread, so
+                // these waits end
+                if sl_t > 0 {
+                    wait(sl_t - 1);
+                }
+                wait(sl_t);
+                let (inp, dr, px, pv, pw, pq, pne, pmo) = dptr.expect("pieces only with a drift");
+                // SAFETY: the pieces are disjoint; the forces and torques of a..b are written
+                // only by the slabs t - 1 and t, both done (Acquire above); the other arrays
+                // are read or written by this piece alone (the pair tasks read the current
+                // packed records, these are the next ones)
+                let c = unsafe {
+                    let m = b - a;
+                    GatherDriftChunk {
+                        f: std::slice::from_raw_parts_mut(p_fo.0.add(a), m),
+                        t: std::slice::from_raw_parts_mut(p_to.0.add(a), m),
+                        d: DriftChunk {
+                            i0: a,
+                            x: std::slice::from_raw_parts_mut(px.0.add(a), m),
+                            v: std::slice::from_raw_parts_mut(pv.0.add(a), m),
+                            w: std::slice::from_raw_parts_mut(pw.0.add(a), m),
+                            q: std::slice::from_raw_parts_mut(pq.0.add(a), m),
+                            ne: std::slice::from_raw_parts_mut(pne.0.add(a), m),
+                            mo: std::slice::from_raw_parts_mut(pmo.0.add(a), m),
+                        },
+                    }
+                };
+                moved2 = moved2.max(gather_drift_best(inp, dr, c));
+                continue;
+            }
+            let s = order[t];
+            let even = s % 2 == 0;
+            if !even {
+                // the even slabs whose windows overlap this one's: taken before it (every even
+                // slab comes first in `order`) by a thread that is running them, so this wait
+                // ends
+                wait(s - 1);
+                if s + 1 < nslabs {
+                    wait(s + 1);
+                }
+            }
+            let (i0, i1) = (soff(s), soff(s + 1));
+            let w1 = soff(s + 2);
+            let (e0, e1) = (ctx.nl_start[i0], ctx.nl_start[i1]);
+            // SAFETY: the entries e0..e1 and the wall springs of i0..i1 belong to this slab
+            // alone; the window i0..w1 of forces and torques is shared only with the slabs
+            // s - 1 and s + 1 of the other parity, and an odd slab runs only after both
+            // even ones are done (Acquire above, Release below), so no two tasks touch it at
+            // once
+            let blk = unsafe {
+                Block {
+                    i0,
+                    i1,
+                    e0,
+                    shear: std::slice::from_raw_parts_mut(p_sh.0.add(e0), e1 - e0),
+                    act: std::slice::from_raw_parts_mut(p_act.0.add(e0), e1 - e0),
+                    wsh: std::slice::from_raw_parts_mut(p_wsh.0.add(i0 * nw), (i1 - i0) * nw),
+                    fo: std::slice::from_raw_parts_mut(p_fo.0.add(i0), w1 - i0),
+                    to: std::slice::from_raw_parts_mut(p_to.0.add(i0), w1 - i0),
+                    init: even,
+                }
+            };
+            #[cfg(test)]
+            if tests::SLOW_SLABS.load(Ordering::Relaxed) && s % 3 == 0 {
+                // (the schedule's test: slabs that finish late, so that a task which did not
+                // wait for them would run into their windows)
+                std::thread::sleep(std::time::Duration::from_micros(300));
+            }
+            let r = pair_block(ctx, blk);
+            *results[s].lock().expect("no task panics while holding it") = Some(r);
+            done[s].store(true, Ordering::Release);
+        }
+        moved2
+    };
+    let moved2 = (0..workers).into_par_iter().with_max_len(1).map(work).reduce(|| 0.0, f64::max);
+    let out = order.iter().map(|&s| results[s].lock().expect("no task panics while holding it").take().expect("every slab ran")).collect();
+    (out, moved2)
 }
 
 impl Simulation {
@@ -244,6 +425,8 @@ impl Simulation {
             inv_mass: particles.mass.iter().map(|m| 1.0 / m).collect(),
             inv_inertia: particles.inertia.iter().map(|m| 1.0 / m).collect(),
             drifted: None,
+            near_next: Vec::new(),
+            motion_next: Vec::new(),
             walls,
             particles,
         };
@@ -452,8 +635,9 @@ impl Simulation {
         let g = self.gravity;
         let sl = self.slab.max(1);
         let nslabs = n.div_ceil(sl);
-        let soff = |s: usize| (s * sl).min(n);
-        let p = &self.particles;
+        // without external loads, the closing half kick in one pass after the forces
+        let kick_now = if ext.is_none() { kick } else { None };
+        let fuse = drift_next && kick_now.is_some();
         let ctx = PairPass {
             near: &self.near,
             motion: &self.motion,
@@ -464,8 +648,8 @@ impl Simulation {
             walls: &self.walls,
             models: &self.pair_models,
             n_materials: nm,
-            mass: &p.mass,
-            material: &p.material,
+            mass: &self.particles.mass,
+            material: &self.particles.material,
             ext: if self.has_ext { Some((&self.ext_force, &self.ext_torque)) } else { None },
             gravity: g,
             dt,
@@ -474,39 +658,22 @@ impl Simulation {
         // reaches (see `slab`): first the even slabs, then the odd ones, each slab computing the
         // pairs its particles own and summing each into both particles at once, its partner in
         // the same slab or the next. Two slabs of one phase write disjoint windows (slab s and
-        // s + 1), so they run in parallel, each in order; which thread takes a slab does not
-        // change its result.
-        let mut partial: Vec<(Vec<Vec3>, bool)> = Vec::with_capacity(nslabs);
-        for phase in 0..2usize {
-            let owned: Vec<usize> = (phase..nslabs).step_by(2).collect();
-            if owned.is_empty() {
-                continue;
-            }
-            let mut pc = vec![0usize];
-            pc.extend(owned.iter().map(|&s| soff(s)));
-            pc.push(n);
-            let ec: Vec<usize> = pc.iter().map(|&i| ctx.nl_start[i]).collect();
-            let wc: Vec<usize> = pc.iter().map(|&i| i * nw).collect();
-            // (the piece before the first owned slab is not written in this phase)
-            let shear = split_at_offsets(&mut self.nl_shear, &ec).into_iter().skip(1);
-            let act = split_at_offsets(&mut self.e_active, &ec).into_iter().skip(1);
-            let wsh = split_at_offsets(&mut self.wall_shear, &wc).into_iter().skip(1);
-            let fo = split_at_offsets(&mut self.force, &pc).into_iter().skip(1);
-            let to = split_at_offsets(&mut self.torque, &pc).into_iter().skip(1);
-            let tasks: Vec<_> = owned.iter().zip(shear.zip(act).zip(wsh).zip(fo).zip(to)).collect();
-            let out: Vec<(Vec<Vec3>, bool)> = tasks
-                .into_par_iter()
-                // one task per slab: rayon's adaptive split would hand each of two threads runs
-                // of several, which the other cannot take when it is done early
-                .with_max_len(1)
-                .map(|(&s, ((((shear, act), wsh), fo), to))| {
-                    let (i0, i1) = (soff(s), soff(s + 1));
-                    let blk = Block { i0, i1, e0: ctx.nl_start[i0], shear, act, wsh, fo, to, init: phase == 0 };
-                    pair_block(&ctx, blk)
-                })
-                .collect();
-            partial.extend(out);
-        }
+        // s + 1), so they run in parallel, each in order; an odd slab waits only for the two
+        // even ones beside it, and the closing pass of a slab only for the two slabs that write
+        // its forces ([`pair_slabs_flow`]); which thread takes a slab does not change its result.
+        let (partial, drifted) = if fuse {
+            let (px, pv, pw, pq) = (&mut self.particles.x, &mut self.particles.v, &mut self.particles.omega, &mut self.particles.q);
+            let kd = KickData { radius: &self.particles.radius, inv_m: &self.inv_mass, inv_i: &self.inv_inertia, ft: &self.particles.fixed_translation, fr: &self.particles.fixed_rotation };
+            let inp = GatherIn { kd, kick: kick_now };
+            let dr = DriftIn { force: &[], torque: &[], x_build: &self.x_build, kd, h: 0.5 * dt, dt };
+            self.near_next.resize(n, Near::default());
+            self.motion_next.resize(n, Motion::default());
+            let fd = FlowDrift { inp: &inp, dr: &dr, x: px, v: pv, w: pw, q: pq, ne: &mut self.near_next, mo: &mut self.motion_next };
+            let (out, m2) = pair_slabs_flow(&ctx, sl, nslabs, &mut self.nl_shear, &mut self.e_active, &mut self.wall_shear, &mut self.force, &mut self.torque, Some(fd));
+            (out, Some(m2))
+        } else {
+            (pair_slabs_flow(&ctx, sl, nslabs, &mut self.nl_shear, &mut self.e_active, &mut self.wall_shear, &mut self.force, &mut self.torque, None).0, None)
+        };
         let mut wf = vec![[0.0; 3]; nw];
         let owners_finite = partial.iter().all(|p| p.1);
         for (ws, _) in &partial {
@@ -515,37 +682,15 @@ impl Simulation {
             }
         }
         self.wall_force = wf;
-        // without external loads, the closing half kick in one pass after the forces
-        let kick_now = if ext.is_none() { kick } else { None };
-        let fuse = drift_next && kick_now.is_some();
         let p = &mut self.particles;
         let (radius, inv_m, inv_i, ft, fr) = (&p.radius, &self.inv_mass, &self.inv_inertia, &p.fixed_translation, &p.fixed_rotation);
         let kd = KickData { radius, inv_m, inv_i, ft, fr };
         let inp = GatherIn { kd, kick: kick_now };
-        if fuse {
-            self.near.resize(n, Near::default());
-            self.motion.resize(n, Motion::default());
-            let dr = DriftIn { force: &[], torque: &[], x_build: &self.x_build, kd, h: 0.5 * dt, dt };
-            let moved2 = self
-                .force
-                .par_chunks_mut(CHUNK)
-                .zip(self.torque.par_chunks_mut(CHUNK))
-                .zip(p.x.par_chunks_mut(CHUNK))
-                .zip(p.v.par_chunks_mut(CHUNK))
-                .zip(p.omega.par_chunks_mut(CHUNK))
-                .zip(p.q.par_chunks_mut(CHUNK))
-                .zip(self.near.par_chunks_mut(CHUNK))
-                .zip(self.motion.par_chunks_mut(CHUNK))
-                .enumerate()
-                // tasks of at most two chunks, for the same reason as the pair pass's slabs:
-                // the adaptive split's runs of ~24 chunks left one thread 0.3-0.4 ms idle at
-                // the pass's end, two chunks leave 0.04-0.07 ms (the reduction is exact)
-                .with_max_len(2)
-                .map(|(c, (((((((f, t), x), v), w), q), ne), mo))| {
-                    gather_drift_best(&inp, &dr, GatherDriftChunk { f, t, d: DriftChunk { i0: c * CHUNK, x, v, w, q, ne, mo } })
-                })
-                .reduce(|| 0.0, f64::max);
-            self.drifted = Some(moved2);
+        if let Some(m2) = drifted {
+            // the closing pass ran with the pair pass, its packed records into the second buffers
+            std::mem::swap(&mut self.near, &mut self.near_next);
+            std::mem::swap(&mut self.motion, &mut self.motion_next);
+            self.drifted = Some(m2);
         } else if kick_now.is_some() {
             self.force
                 .par_chunks_mut(CHUNK)
@@ -1307,6 +1452,9 @@ mod tests {
     use super::*;
     use crate::{ContactModel, Particles, Wall};
 
+    /// Makes every third slab of the pair pass finish late (`pair_slabs_flow`).
+    pub(super) static SLOW_SLABS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
     fn same(a: &DemState, b: &DemState) -> bool {
         a.x == b.x && a.v == b.v && a.omega == b.omega && a.q == b.q && (a.time, a.step, a.rebuilds) == (b.time, b.step, b.rebuilds)
             && a.wall_points == b.wall_points && a.nl_start == b.nl_start && a.nl_j == b.nl_j && a.nl_shear == b.nl_shear
@@ -1372,5 +1520,55 @@ mod tests {
             assert!(same(&kept, &cloned(&s)), "step {}", s.step);
         }
         assert!(with_rebuild > 0 && without > 0, "{with_rebuild} checks after a rebuild, {without} without");
+    }
+
+    #[test]
+    fn many_slabs_give_the_same_state_on_any_thread_count() {
+        // a long row of touching, stirred spheres in x-slowest order, so that the list reaches
+        // a few dozen particles and the pair pass has many slabs: every thread count runs the
+        // odd slabs and the closing pass's pieces as their dependencies allow, in a different
+        // interleaving each time (every third slab made to finish late), and each must give
+        // the one-thread state bit for bit
+        let r = 0.25e-3;
+        let m = ContactModel::new(800.0, 800.0, 0.6, 0.8, 1.0).unwrap();
+        let (nx, ny, nz) = (240, 3, 3);
+        let a = 2.0 * r * 0.999;
+        let mut x = Vec::new();
+        for i in 0..nx {
+            for j in 0..ny {
+                for k in 0..nz {
+                    x.push([r + i as f64 * a, r + j as f64 * a, r + k as f64 * a]);
+                }
+            }
+        }
+        let n = x.len();
+        let hi = [2.0 * r + nx as f64 * a, 2.0 * r + ny as f64 * a, 4.0 * r + nz as f64 * a];
+        let make = || {
+            let p = Particles::new(x.clone(), vec![r; n], vec![7780.0; n]).unwrap();
+            let walls = Wall::box_inside([0.0; 3], hi, m).unwrap();
+            let mut s = Simulation::new(p, vec![m], 1, walls, [0.0, 0.0, -9.81], m.contact_time(1e-7) / 30.0, 0.0).unwrap();
+            for i in 0..n {
+                s.particles.v[i] = [((i * 37) % 11) as f64 * 0.004 - 0.02, ((i * 13) % 7) as f64 * 0.006 - 0.018, ((i * 5) % 9) as f64 * 0.005 - 0.02];
+            }
+            s
+        };
+        let run_with = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut s = make();
+                // checks every 7 steps: both the fused closing pass and the plain kick run
+                s.run(60, 7, None).unwrap();
+                (cloned(&s), n.div_ceil(s.slab), s.contact_counts().0)
+            })
+        };
+        SLOW_SLABS.store(true, std::sync::atomic::Ordering::Relaxed);
+        let (one, slabs, touching) = run_with(1);
+        assert!(slabs >= 16, "{slabs} slabs: too few to test the schedule");
+        assert!(touching > n, "{touching} touching pairs: too few to test anything");
+        for t in [2, 3, 4, 7] {
+            let (other, _, _) = run_with(t);
+            assert!(same(&one, &other), "{t} threads differ from one");
+        }
+        SLOW_SLABS.store(false, std::sync::atomic::Ordering::Relaxed);
     }
 }
