@@ -6,7 +6,9 @@
 //! as the farthest any listed pair reaches in index (so a pair's partner j > i is in its
 //! owner's slab or the next); the slab length depends on the neighbour list only. The pair
 //! pass runs in two phases, the even slabs in parallel and then the odd ones, each slab in
-//! order. Each pair (a half list, j > i) is computed once, by its owner i, and summed at once
+//! order; an odd slab starts as soon as the two even slabs beside it are done, and the closing
+//! pass of a slab as soon as the two slabs writing its forces are (`pair_slabs_flow`), so no
+//! thread waits at the end of a phase. Each pair (a half list, j > i) is computed once, by its owner i, and summed at once
 //! into both particles: two slabs of one phase write disjoint windows (their own slab and the
 //! next). Every particle's sum thus comes in one fixed order, Newton's third law holds to the
 //! bit and the result does not depend on the number of threads. The slabs are short only when
