@@ -122,3 +122,17 @@ def test_element_set_from_csv_file(tmp_path):
     (tmp_path / "balls.csv").write_text("x_m,y_m,z_m,size_m,chi\n0,0,0.0080,0.001,abc\n")
     r = ferrox("field", str(tmp_path / "case.toml"), "--out", str(tmp_path / "bad"))
     assert r.returncode == 2 and "'chi' row 1" in r.stderr, r.stderr
+
+
+def test_an_interrupted_command_says_what_is_kept_and_exits_130(tmp_path, monkeypatch, capsys):
+    # Ctrl-C during a run: no traceback, the resume command for the folder, the shell's
+    # exit status for SIGINT (128 + 2)
+    import ferrox.cli as cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_cmd_resume", interrupted)
+    assert cli.main(["resume", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert f"ferrox resume {tmp_path}" in err and "last checkpoint" in err

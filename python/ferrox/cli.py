@@ -237,7 +237,15 @@ def main(argv=None) -> int:
     c = sub.add_parser("cases", help="list the built-in cases")
     c.set_defaults(fn=_cmd_cases)
     args = p.parse_args(argv)
-    return args.fn(args)
+    try:
+        return args.fn(args)
+    except KeyboardInterrupt:
+        # outputs and checkpoints are written whole (to a temporary file, then renamed), so an
+        # interrupted run's folder holds its last checkpoint and complete files only
+        where = getattr(args, "run_dir", None) or getattr(args, "out", None)
+        how = f"; continue a fluid or powder run with `ferrox resume {where or '<run folder>'}`" if args.cmd in ("run", "resume", "demo") else ""
+        print(f"interrupted: the run folder keeps its last checkpoint and the outputs written before it{how}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
