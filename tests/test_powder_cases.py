@@ -121,3 +121,34 @@ def test_resume_continues_bit_for_bit(tmp_path):
     pa = meshio.read(tmp_path / "whole" / "particles_0000600.vtu").points
     pb = meshio.read(tmp_path / "cut" / "particles_0000600.vtu").points
     assert np.array_equal(pa, pb)
+
+
+def test_chain_structure_counts_radial_walls_and_reads_no_preference_on_a_lattice():
+    from ferrox.powdercase import chain_structure
+    r = 0.25e-3
+    d = 2 * r
+    # seven radial lines of 9 touching balls each (from 3 diameters out) in the top layer,
+    # a layer of loose balls half a diameter below (no bonds among them), and a hanging
+    # vertical chain under the centre: 7 chains, every horizontal bond radial
+    lines = [np.array([[(3 + k) * d * np.cos(2 * np.pi * m / 7), (3 + k) * d * np.sin(2 * np.pi * m / 7), 0.0]
+                       for k in range(9)]) for m in range(7)]
+    hanging = np.array([[0.0, 0.0, -k * d] for k in range(1, 4)])
+    x = np.concatenate(lines + [hanging])
+    s = chain_structure(x, r, (0.0, 0.0, 0.01))
+    assert s["chains"] == 7 and s["chain_sizes"] == [9] * 7
+    assert s["mean_abs_cos_to_radial"] == pytest.approx(1.0, abs=1e-12)
+    assert s["radial_share"] == 1.0 and s["bonds"] == 7 * 8
+    assert s["walls_azimuthal_mode"] == 7 and s["walls_mode_amplitude"] == pytest.approx(1.0, abs=1e-12)
+    # a square lattice disc of touching balls: bonds along x and y, whose |cos| to the radial
+    # direction averages 2 / pi over the disc (the value for no preferred direction); the
+    # disc's finite rings make it differ by O(1 / sqrt(bonds)) ~ 0.01
+    g = np.arange(-30, 31) * d
+    X, Y = np.meshgrid(g, g)
+    keep = X ** 2 + Y ** 2 <= (30 * d) ** 2
+    lat = np.column_stack([X[keep], Y[keep], np.zeros(keep.sum())])
+    s = chain_structure(lat, r, (0.0, 0.0, 0.01))
+    assert s["bonds"] > 4000
+    assert s["mean_abs_cos_to_radial"] == pytest.approx(2 / np.pi, abs=0.02)
+    assert s["radial_share"] == pytest.approx(1 / 3, abs=0.03)
+    # a lattice has its fourfold modes (4, 8, ...) only, well below a wall's amplitude of 1
+    assert s["walls_azimuthal_mode"] % 4 == 0 and s["walls_mode_amplitude"] < 0.2

@@ -269,6 +269,67 @@ def _clusters(x, r, tol=1.02):
     return out
 
 
+def chain_structure(x, r: float, axis_point, tol: float = 1.02, layer: float = 2.0, min_size: int = 3):
+    """The chains of the layer of balls at the top of the bed (under a magnet), seen from
+    above: the balls whose centres lie within ``layer`` diameters of the topmost one, their
+    touching pairs (centres within ``tol`` * 2 ``r``) that lie mostly in the horizontal
+    plane (the horizontal part at least 0.7 of the bond: chains hanging from the face are
+    left out), and each such bond's direction against the radial one from the vertical line
+    through ``axis_point`` (the magnet's axis) at the bond's midpoint.
+
+    Returns the mean |cos| of the bonds' angle to the radial direction (2 / pi = 0.637 for
+    directions without preference, 1 for radial bonds, 0 for tangential), the share of bonds
+    within 30 degrees of radial (1/3 without preference), and the chains: groups of at least
+    ``min_size`` balls connected by bonds within 30 degrees of radial, their count and sizes.
+    Where clusters of all contacts merge at the magnet's face (walls touching walls), these
+    bonds still resolve walls that run radially. The walls' number: the azimuthal mode m
+    (2 to 40) of the layer's balls between 3 diameters from the axis and 0.8 of the layer's
+    outer radius with the largest |mean exp(i m phi)| (radial walls with gaps between them
+    make their count the dominant mode), with that amplitude and 1 / sqrt(balls), the
+    amplitude of balls placed without preference."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+    x = np.asarray(x, float)
+    top = x[:, 2].max()
+    sel = np.flatnonzero(x[:, 2] >= top - layer * 2 * r)
+    xs = x[sel]
+    pairs = cKDTree(xs).query_pairs(2 * r * tol, output_type="ndarray")
+    out = {"layer_balls": int(len(sel)), "bonds": 0, "mean_abs_cos_to_radial": None,
+           "radial_share": None, "chains": 0, "chain_sizes": [], "walls_azimuthal_mode": None,
+           "walls_mode_amplitude": None, "walls_mode_noise": None}
+    rel = xs[:, :2] - np.asarray(axis_point, float)[:2]
+    rho = np.linalg.norm(rel, axis=1)
+    ring = (rho > 3 * 2 * r) & (rho < 0.8 * rho.max()) if len(rho) else rho > 0
+    if ring.sum() >= 10:
+        phi = np.arctan2(rel[ring, 1], rel[ring, 0])
+        amp = np.array([abs(np.exp(1j * m * phi).mean()) for m in range(2, 41)])
+        best = int(np.flatnonzero(amp >= amp.max() - 1e-9)[0])
+        out.update(walls_azimuthal_mode=best + 2, walls_mode_amplitude=float(amp[best]),
+                   walls_mode_noise=float(1 / math.sqrt(ring.sum())))
+    if len(pairs) == 0:
+        return out
+    b = xs[pairs[:, 1]] - xs[pairs[:, 0]]
+    bh = b[:, :2]
+    lh = np.linalg.norm(bh, axis=1)
+    mid = 0.5 * (xs[pairs[:, 0], :2] + xs[pairs[:, 1], :2]) - np.asarray(axis_point, float)[:2]
+    rm = np.linalg.norm(mid, axis=1)
+    keep = (lh >= 0.7 * np.linalg.norm(b, axis=1)) & (rm > 2 * r)
+    if not keep.any():
+        return out
+    c = np.abs(np.sum(bh[keep] * mid[keep], axis=1)) / (lh[keep] * rm[keep])
+    radial = c >= math.cos(math.radians(30.0))
+    pr = pairs[keep][radial]
+    n = len(xs)
+    g = coo_matrix((np.ones(len(pr)), (pr[:, 0], pr[:, 1])), shape=(n, n))
+    _, labels = connected_components(g, directed=False)
+    sizes = np.bincount(labels)
+    chains = sorted((int(v) for v in sizes if v >= min_size), reverse=True)
+    out.update(bonds=int(keep.sum()), mean_abs_cos_to_radial=float(c.mean()), radial_share=float(radial.mean()),
+               chains=len(chains), chain_sizes=chains[:30])
+    return out
+
+
 class _Stopped(Exception):
     """Raised by the `stop_after` test hook after a checkpoint."""
 
@@ -450,6 +511,7 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
                 res["clusters"] = {"count": len(cl), "sizes": sorted((c["size"] for c in cl), reverse=True)[:20],
                                    "mean_abs_cos_axis_to_radial": float(np.mean(cos)) if cos else None,
                                    "mean_elongation": float(np.mean([c["elongation"] for c in cl])) if cl else None}
+                res["top_layer_chains"] = chain_structure(sim.positions, r, mc)
         else:
             res["final_mean_Jy_T"] = float(sim.polarization[:, 1].mean())
         if case.surface_map is not None:
