@@ -188,18 +188,13 @@ struct SendPtr<T>(*mut T);
 unsafe impl<T> Send for SendPtr<T> {}
 unsafe impl<T> Sync for SendPtr<T> {}
 
-/// The closing pass that [`pair_slabs_flow`] runs as well, slab by slab: the arrays it
-/// writes ([`gather_drift_chunk`]'s), the packed records into second buffers (the pair tasks
-/// still running read the current ones).
+/// The closing pass that [`pair_slabs_flow`] runs as well, slab by slab: what it reads, and
+/// the arrays it writes ([`gather_drift_chunk`]'s) whole, from particle 0, the packed records
+/// into second buffers (the pair tasks still running read the current ones).
 struct FlowDrift<'a, 'b> {
     inp: &'a GatherIn<'a>,
     dr: &'a DriftIn<'a>,
-    x: &'b mut [Vec3],
-    v: &'b mut [Vec3],
-    w: &'b mut [Vec3],
-    q: &'b mut [[f64; 4]],
-    ne: &'b mut [Near],
-    mo: &'b mut [Motion],
+    all: DriftChunk<'b>,
 }
 
 /// The pair pass's two phases as one list of tasks taken in order by every thread of the pool:
@@ -260,7 +255,7 @@ fn pair_slabs_flow(ctx: &PairPass, sl: usize, nslabs: usize, shear: &mut [Vec3],
     };
     let results: Vec<Mutex<Option<SlabOut>>> = (0..nslabs).map(|_| Mutex::new(None)).collect();
     let (p_sh, p_act, p_wsh, p_fo, p_to) = (SendPtr(shear.as_mut_ptr()), SendPtr(act.as_mut_ptr()), SendPtr(wsh.as_mut_ptr()), SendPtr(force.as_mut_ptr()), SendPtr(torque.as_mut_ptr()));
-    let dptr = drift.map(|d| (d.inp, d.dr, SendPtr(d.x.as_mut_ptr()), SendPtr(d.v.as_mut_ptr()), SendPtr(d.w.as_mut_ptr()), SendPtr(d.q.as_mut_ptr()), SendPtr(d.ne.as_mut_ptr()), SendPtr(d.mo.as_mut_ptr())));
+    let dptr = drift.map(|FlowDrift { inp, dr, all: d }| (inp, dr, SendPtr(d.x.as_mut_ptr()), SendPtr(d.v.as_mut_ptr()), SendPtr(d.w.as_mut_ptr()), SendPtr(d.q.as_mut_ptr()), SendPtr(d.ne.as_mut_ptr()), SendPtr(d.mo.as_mut_ptr())));
     let workers = rayon::current_num_threads().min(tasks).max(1);
     let work = |_w: usize| -> f64 {
         let (p_sh, p_act, p_wsh, p_fo, p_to) = (p_sh, p_act, p_wsh, p_fo, p_to);
@@ -670,7 +665,7 @@ impl Simulation {
             let dr = DriftIn { force: &[], torque: &[], x_build: &self.x_build, kd, h: 0.5 * dt, dt };
             self.near_next.resize(n, Near::default());
             self.motion_next.resize(n, Motion::default());
-            let fd = FlowDrift { inp: &inp, dr: &dr, x: px, v: pv, w: pw, q: pq, ne: &mut self.near_next, mo: &mut self.motion_next };
+            let fd = FlowDrift { inp: &inp, dr: &dr, all: DriftChunk { i0: 0, x: px, v: pv, w: pw, q: pq, ne: &mut self.near_next, mo: &mut self.motion_next } };
             let (out, m2) = pair_slabs_flow(&ctx, sl, nslabs, &mut self.nl_shear, &mut self.e_active, &mut self.wall_shear, &mut self.force, &mut self.torque, Some(fd));
             (out, Some(m2))
         } else {
