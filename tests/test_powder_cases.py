@@ -127,9 +127,9 @@ def test_chain_structure_counts_radial_walls_and_reads_no_preference_on_a_lattic
     from ferrox.powdercase import chain_structure
     r = 0.25e-3
     d = 2 * r
-    # seven radial lines of 9 touching balls each (from 3 diameters out) in the top layer,
-    # a layer of loose balls half a diameter below (no bonds among them), and a hanging
-    # vertical chain under the centre: 7 chains, every horizontal bond radial
+    # seven radial lines of 9 touching balls each (from 3 diameters out) in the top layer and
+    # a vertical chain hanging under the centre (its bonds are not horizontal, so they are left
+    # out): 7 chains, every horizontal bond radial
     lines = [np.array([[(3 + k) * d * np.cos(2 * np.pi * m / 7), (3 + k) * d * np.sin(2 * np.pi * m / 7), 0.0]
                        for k in range(9)]) for m in range(7)]
     hanging = np.array([[0.0, 0.0, -k * d] for k in range(1, 4)])
