@@ -244,7 +244,7 @@ def main(argv=None) -> int:
         # interrupted run's folder holds its last checkpoint and complete files only
         where = getattr(args, "run_dir", None) or getattr(args, "out", None)
         how = f"; continue a fluid or powder run with `ferrox resume {where or '<run folder>'}`" if args.cmd in ("run", "resume", "demo") else ""
-        print(f"interrupted: the run folder keeps its last checkpoint and the outputs written before it{how}", file=sys.stderr)
+        print(f"interrupted: the run folder keeps its last checkpoint (if one was written) and the outputs written before it{how}", file=sys.stderr)
         return 130
 
 
