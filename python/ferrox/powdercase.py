@@ -299,8 +299,8 @@ def chain_structure(x, r: float, axis_point, tol: float = 1.02, layer: float = 2
            "radial_share": None, "chains": 0, "chain_sizes": [], "walls_azimuthal_mode": None,
            "walls_mode_amplitude": None, "walls_mode_noise": None}
     rel = xs[:, :2] - np.asarray(axis_point, float)[:2]
-    rho = np.linalg.norm(rel, axis=1)
-    ring = (rho > 3 * 2 * r) & (rho < 0.8 * rho.max()) if len(rho) else rho > 0
+    rho = np.linalg.norm(rel, axis=1)  # (the layer holds the topmost ball at least)
+    ring = (rho > 3 * 2 * r) & (rho < 0.8 * rho.max())
     if ring.sum() >= 10:
         phi = np.arctan2(rel[ring, 1], rel[ring, 0])
         amp = np.array([abs(np.exp(1j * m * phi).mean()) for m in range(2, 41)])
@@ -312,7 +312,7 @@ def chain_structure(x, r: float, axis_point, tol: float = 1.02, layer: float = 2
     b = xs[pairs[:, 1]] - xs[pairs[:, 0]]
     bh = b[:, :2]
     lh = np.linalg.norm(bh, axis=1)
-    mid = 0.5 * (xs[pairs[:, 0], :2] + xs[pairs[:, 1], :2]) - np.asarray(axis_point, float)[:2]
+    mid = 0.5 * (rel[pairs[:, 0]] + rel[pairs[:, 1]])
     rm = np.linalg.norm(mid, axis=1)
     keep = (lh >= 0.7 * np.linalg.norm(b, axis=1)) & (rm > 2 * r)
     if not keep.any():

@@ -8,8 +8,8 @@
 //! pass runs in two phases, the even slabs in parallel and then the odd ones, each slab in
 //! order; an odd slab starts as soon as the two even slabs beside it are done, and the closing
 //! pass of a slab as soon as the two slabs writing its forces are (`pair_slabs_flow`), so no
-//! thread waits at the end of a phase. Each pair (a half list, j > i) is computed once, by its owner i, and summed at once
-//! into both particles: two slabs of one phase write disjoint windows (their own slab and the
+//! thread waits at the end of a phase. Each pair (a half list, j > i) is computed once, by its
+//! owner i, and summed at once into both particles: two slabs of one phase write disjoint windows (their own slab and the
 //! next). Every particle's sum thus comes in one fixed order, Newton's third law holds to the
 //! bit and the result does not depend on the number of threads. The slabs are short only when
 //! the particles are in a spatial order (the Python API keeps them in cell order); a list
