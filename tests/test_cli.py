@@ -124,6 +124,22 @@ def test_element_set_from_csv_file(tmp_path):
     assert r.returncode == 2 and "'chi' row 1" in r.stderr, r.stderr
 
 
+def test_a_run_stopped_on_a_signal_names_its_checkpoint_and_exits_128_plus_the_signal(tmp_path, monkeypatch, capsys):
+    # SIGTERM during a run: it stopped at a step with a checkpoint (ferrox.interrupt); the
+    # command says where and how to continue, with the shell's status for the signal
+    import signal
+    import ferrox.cli as cli
+    from ferrox.interrupt import RunInterrupted
+
+    def stopped(args):
+        raise RunInterrupted(42, tmp_path / "checkpoint.npz", signal.SIGTERM)
+
+    monkeypatch.setattr(cli, "_cmd_resume", stopped)
+    assert cli.main(["resume", str(tmp_path)]) == 128 + 15
+    err = capsys.readouterr().err
+    assert "SIGTERM at step 42" in err and f"ferrox resume {tmp_path}" in err, err
+
+
 def test_an_interrupted_command_says_what_is_kept_and_exits_130(tmp_path, monkeypatch, capsys):
     # Ctrl-C during a run: no traceback, the resume command for the folder, the shell's
     # exit status for SIGINT (128 + 2)

@@ -123,6 +123,39 @@ def test_resume_continues_bit_for_bit(tmp_path):
     assert np.array_equal(pa, pb)
 
 
+def test_a_signal_stops_the_run_with_its_checkpoint_and_resume_continues_bit_for_bit(tmp_path):
+    # Ctrl-C during a powder run (sent by its first log line): it stops at its next recording
+    # boundary with a checkpoint there; resumed, its outputs are the uninterrupted run's
+    import os
+    import signal
+    from ferrox.interrupt import RunInterrupted
+    from ferrox.powdercase import run_powder_case
+    overrides = ["particles.count=120", "container.radius=0.0025", "run.steps=600", "run.output_every=100",
+                 "run.checkpoint_every=1000", "run.views_at=[0.0]"]
+    case = load_case(ROOT / "cases" / "steel_balls.toml", overrides)
+    run_powder_case(case, tmp_path / "whole", echo=lambda m: None)
+    sent = []
+
+    def echo(msg):
+        if not sent:
+            sent.append(msg)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(RunInterrupted) as e:
+        run_powder_case(case, tmp_path / "cut", echo=echo)
+    assert e.value.signum == signal.SIGINT and e.value.step == 100
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert "stopped on SIGINT at step 100" in (tmp_path / "cut" / "log.txt").read_text()
+    assert main(["resume", str(tmp_path / "cut")]) == 0
+    a = (tmp_path / "whole" / "series.csv").read_text()
+    b = (tmp_path / "cut" / "series.csv").read_text()
+    assert a == b
+    import meshio
+    pa = meshio.read(tmp_path / "whole" / "particles_0000600.vtu").points
+    pb = meshio.read(tmp_path / "cut" / "particles_0000600.vtu").points
+    assert np.array_equal(pa, pb)
+
+
 def test_chain_structure_counts_radial_walls_and_reads_no_preference_on_a_lattice():
     from ferrox.powdercase import chain_structure
     r = 0.25e-3

@@ -237,8 +237,13 @@ def main(argv=None) -> int:
     c = sub.add_parser("cases", help="list the built-in cases")
     c.set_defaults(fn=_cmd_cases)
     args = p.parse_args(argv)
+    from .interrupt import RunInterrupted
     try:
         return args.fn(args)
+    except RunInterrupted as e:
+        # SIGINT / SIGTERM during a run: it stopped at a step boundary with a checkpoint there
+        print(f"interrupted: {e}; continue with `ferrox resume {Path(e.checkpoint).parent}`", file=sys.stderr)
+        return 128 + e.signum
     except KeyboardInterrupt:
         # outputs and checkpoints are written whole (to a temporary file, then renamed), so an
         # interrupted run's folder holds its last checkpoint and complete files only

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import time
 from pathlib import Path
 from typing import Literal
@@ -33,6 +34,7 @@ from pydantic import Field, model_validator
 
 from . import fluid as fl
 from .config import CoilSpec, ConductorSpec, MagnetSpec, Vec3, _Strict  # noqa: F401
+from .interrupt import RunInterrupted, StopRequest
 from .io import write_csv, write_points_vtp, write_text
 from .magnetics import PartialCells
 
@@ -386,7 +388,13 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
                    stop_after: int | None = None) -> dict:
     """Runs a fluid case into ``out`` (continuing from ``out/checkpoint.npz`` with ``resume``,
     bit for bit). ``stop_after`` (tests) stops after that many steps once a checkpoint is
-    written."""
+    written. SIGINT or SIGTERM stops the run at its next step boundary with a checkpoint
+    written there (:class:`ferrox.interrupt.RunInterrupted`)."""
+    with StopRequest() as stop:
+        return _run_fluid_case(case, out, echo, progress, resume, stop_after, stop)
+
+
+def _run_fluid_case(case: FluidCase, out: str | Path, echo, progress, resume, stop_after, stop) -> dict:
     out = Path(out)
     # everything the case implies is built and checked before the run folder is made
     x, w, v = build(case)
@@ -423,6 +431,13 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
     def checkpoint():
         sim.save_checkpoint(ck, {"rows": rows, "pvd": pvd, "k_out": k_out})
 
+    def stopped_on_request():
+        # (called after a checkpoint) a stop asked for by SIGINT / SIGTERM: say so and stop
+        if stop:
+            log(f"stopped on {signal.Signals(stop.signum).name} at step {sim.step}, t = {sim.time:.6g} s "
+                f"(checkpoint written; `ferrox resume {out}` continues)")
+            raise RunInterrupted(sim.step, ck, stop.signum)
+
     status, cause = "complete", ""
     # a progress line at least every PROGRESS_SECONDS of wall time: the steps run in chunks
     # sized from the measured time per step (a run's result does not depend on the chunks)
@@ -456,7 +471,7 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
                 status = "stopped"
                 break
             since_ck += sim.step - before
-            due = since_ck >= r.checkpoint_every or (stop_after is not None and sim.step - step0 >= stop_after)
+            due = since_ck >= r.checkpoint_every or (stop_after is not None and sim.step - step0 >= stop_after) or stop
             # a checkpoint at the end of an interval waits for that interval's outputs (a
             # resumed run starts the next interval)
             if due and sim.time < target * (1 - 1e-12):
@@ -465,6 +480,7 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
                 if stop_after is not None and sim.step - step0 >= stop_after:
                     log(f"stopped after {sim.step - step0} steps (checkpoint written)")
                     return {"status": "interrupted"}
+                stopped_on_request()
         if status == "stopped":
             break
         k_out += 1
@@ -477,13 +493,14 @@ def run_fluid_case(case: FluidCase, out: str | Path, echo=print, progress=True, 
             if q > q_prev:
                 section_image(out / f"section_{sim.time * 1e3:07.2f}ms.png", case, sim,
                               f"Cross-section y = 0 at t = {sim.time * 1e3:.1f} ms")
-        if since_ck >= r.checkpoint_every or (stop_after is not None and sim.step - step0 >= stop_after):
+        if since_ck >= r.checkpoint_every or (stop_after is not None and sim.step - step0 >= stop_after) or stop:
             if sim.time < r.t_end * (1 - 1e-12):
                 checkpoint()
                 since_ck = 0
                 if stop_after is not None and sim.step - step0 >= stop_after:
                     log(f"stopped after {sim.step - step0} steps (checkpoint written)")
                     return {"status": "interrupted"}
+                stopped_on_request()
         if progress:
             show_progress()
             last_echo = time.perf_counter()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import time
 from pathlib import Path
 from typing import Annotated, Literal
@@ -24,6 +25,7 @@ from pydantic import Field, model_validator
 from . import dem
 from . import magnetics as mg
 from .config import GridShape, MagnetSpec, Size3, Vec3, _Strict  # noqa: F401
+from .interrupt import RunInterrupted, StopRequest
 from .io import write_csv, write_points_vtp, write_text
 
 MU0 = mg.MU0
@@ -338,7 +340,14 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
                     stop_after: int | None = None):
     """Runs a powder case into ``out``. With ``resume``, continues from ``out/checkpoint.npz``
     (bit for bit the same as an uninterrupted run). ``stop_after`` (tests) stops the current
-    run after that many steps, once its checkpoint is written."""
+    run after that many steps, once its checkpoint is written. SIGINT or SIGTERM stops the run
+    at its next recording boundary with a checkpoint written there
+    (:class:`ferrox.interrupt.RunInterrupted`)."""
+    with StopRequest() as stop:
+        return _run_powder_case(case, out, echo, progress, resume, stop_after, stop)
+
+
+def _run_powder_case(case: PowderCase, out: str | Path, echo, progress, resume, stop_after, stop):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     lines = (out / "log.txt").read_text().splitlines() if resume and (out / "log.txt").exists() else []
@@ -474,12 +483,16 @@ def run_powder_case(case: PowderCase, out: str | Path, echo=print, progress=True
             sim.run(nxt - done)
             since_ck += nxt - done
             done = nxt
-            if done < steps and (since_ck >= case.run.checkpoint_every or (stop_after is not None and done - done0 >= stop_after)):
+            if done < steps and (since_ck >= case.run.checkpoint_every or (stop_after is not None and done - done0 >= stop_after) or stop):
                 sim.save_checkpoint(ck_path, {"friction_index": fi, "done": done, "rows": rows, "pvd": pvd,
                                               "runs": summary["runs"]})
                 since_ck = 0
                 if stop_after is not None and done - done0 >= stop_after:
                     raise _Stopped(f"stopped after {done} steps (checkpoint written)")
+                if stop:
+                    log(f"stopped on {signal.Signals(stop.signum).name} at step {done} of {tag or 'the run'} "
+                        f"(checkpoint written; `ferrox resume {out}` continues)")
+                    raise RunInterrupted(done, ck_path, stop.signum)
             if progress:
                 el = time.perf_counter() - tr
                 echo(f"  [{tag or 'run'}] step {done}/{steps} t = {sim.time * 1e3:.3f} ms, "
