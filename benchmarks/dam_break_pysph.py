@@ -76,7 +76,7 @@ a, g = 0.05715, 9.81
 fluid, walls, h = dam_break_setup(a, n_per_a, width)
 sim = fx.FluidSimulation(fluid, walls, spacing=h, density=1000.0, viscosity=1e-3, dt="adaptive", cfl=0.2, dt_max=1e-3,
                          pressure_preconditioner=pre, smagorinsky=cs,
-                         wall_law=walls.normals[:, 2] > 0.999 if law == "floor" else None)
+                         wall_law=walls.wall_law(law))
 scale = math.sqrt(2 * g / a)
 snaps, Ts, failure = {"x0": np.array(sim.positions)}, [0.0], None
 t0 = time.perf_counter()

@@ -408,6 +408,22 @@ def test_wall_law_takes_the_log_law_stress_off_the_first_layer():
         _sliding_layer(U, wall_law=np.ones(len(w) + 1, bool))
 
 
+def test_a_box_names_its_floor_for_the_wall_law():
+    # a box 4 x 3 x 2 spacings inside, 2 wall layers, no lid: the floor is the 2 layers under
+    # the 4 x 3 footprint (12 lattice points each; the edges' particles have slanted normals),
+    # whose normals point up; no other wall particle's does
+    h = 0.01
+    w = fx.box_walls((0, 0, 0), (4 * h, 3 * h, 2 * h), h, layers=2)
+    floor = w.wall_law("floor")
+    assert floor.dtype == bool and floor.shape == (len(w),)
+    assert np.allclose(w.normals[floor], [0, 0, 1]) and not np.any(w.normals[~floor][:, 2] > 0.999)
+    assert np.all(w.positions[floor][:, 2] < 0) and floor.sum() == 24
+    assert len(np.unique(w.positions[floor][:, :2], axis=0)) == 12
+    assert w.wall_law("none") is None and w.wall_law("all") is True
+    with pytest.raises(ValueError, match="wall_law = 'roof'.*'none', 'floor', 'all'"):
+        w.wall_law("roof")
+
+
 def test_smagorinsky_eddy_viscosity_of_a_sliding_layer():
     """The same layer (1 m/s): its only shear is against the floor, where the linear fit of
     the first layer sees the walls' zero velocity. nu_t = (C_s h)^2 |S| is zero with the

@@ -53,6 +53,18 @@ class WallParticles:
     def __len__(self):
         return len(self.positions)
 
+    def wall_law(self, which: str):
+        """The ``wall_law`` argument of :class:`FluidSimulation` for ``which`` walls: "none"
+        (None), "all" (True) or "floor" (the particles whose normal points up, within 2.6
+        degrees: the floor of a box or a cylinder)."""
+        if which == "none":
+            return None
+        if which == "all":
+            return True
+        if which == "floor":
+            return self.normals[:, 2] > 0.999
+        raise ValueError(f"invalid wall_law = {which!r}: allowed 'none', 'floor', 'all'")
+
 
 def _lattice(lo, hi, spacing):
     """Cell centres lo + (i + 1/2) h of the lattice filling [lo, hi]."""

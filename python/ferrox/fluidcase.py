@@ -271,7 +271,7 @@ def _simulation(case: FluidCase, x, w, v) -> fl.FluidSimulation:
                               radius_factor=f.radius_factor, collision_distance=f.collision_distance,
                               collision_restitution=f.collision_restitution, stencil_reuse=f.stencil_reuse, smagorinsky=f.smagorinsky, dt=r.dt, cfl=r.cfl, dt_max=r.dt_max,
                               pressure_tolerance=r.pressure_tolerance, pressure_preconditioner=r.pressure_preconditioner,
-                              wall_law=None if f.wall_law == "none" else True if f.wall_law == "all" else w.normals[:, 2] > 0.999,
+                              wall_law=None if f.wall_law == "none" else w.wall_law(f.wall_law),
                               magnetics=_ferrofluid(case))
 
 

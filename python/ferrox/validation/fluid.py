@@ -45,13 +45,15 @@ def dam_break_setup(a: float, n_per_a: int, width_particles: int, length_a: floa
 
 
 def dam_break(n_per_a: int = 20, width_particles: int = 4, t_end: float = 3.0, a: float = 0.05715,
-              pressure_preconditioner: str = "amg", smagorinsky: float = 0.0):
+              pressure_preconditioner: str = "amg", smagorinsky: float = 0.0, wall_law: str = "none"):
     """Front Z(T) vs Martin & Moyce up to T = ``t_end`` (the front reaches the far wall at
-    Z = 4 near T = 3); ``smagorinsky``: the eddy viscosity's C_s (0 = water's viscosity alone)."""
+    Z = 4 near T = 3); ``smagorinsky``: the eddy viscosity's C_s (0 = water's viscosity alone);
+    ``wall_law``: the walls with the log law, "none", "floor" or "all"."""
     g = 9.81
     fluid, walls, h = dam_break_setup(a, n_per_a, width_particles)
     sim = fx.FluidSimulation(fluid, walls, spacing=h, density=1000.0, viscosity=1e-3, dt="adaptive",
-                             cfl=0.2, dt_max=1e-3, pressure_preconditioner=pressure_preconditioner, smagorinsky=smagorinsky)
+                             cfl=0.2, dt_max=1e-3, pressure_preconditioner=pressure_preconditioner, smagorinsky=smagorinsky,
+                             wall_law=walls.wall_law(wall_law))
     scale = math.sqrt(2 * g / a)
     rows, t0, failure = [], time.perf_counter(), None
     T = 0.0
@@ -69,7 +71,7 @@ def dam_break(n_per_a: int = 20, width_particles: int = 4, t_end: float = 3.0, a
     sel = (MARTIN_MOYCE_T <= Ts.max()) & (MARTIN_MOYCE_Z < 3.9) if len(Ts) else np.zeros(0, bool)
     ours = np.interp(MARTIN_MOYCE_T[sel], Ts, Zs) if len(Ts) else np.zeros(0)
     rel = ours / MARTIN_MOYCE_Z[sel] - 1
-    return {"n_per_a": n_per_a, "width_particles": width_particles, "smagorinsky": smagorinsky, "fluid_particles": len(fluid),
+    return {"n_per_a": n_per_a, "width_particles": width_particles, "smagorinsky": smagorinsky, "wall_law": wall_law, "fluid_particles": len(fluid),
             "wall_particles": len(walls), "steps": sim.step, "wall_s": time.perf_counter() - t0,
             "failure": failure, "series": rows, "compare_T": MARTIN_MOYCE_T[sel].tolist(),
             "compare_Z_ours": ours.tolist(), "compare_Z_mm": MARTIN_MOYCE_Z[sel].tolist(),
