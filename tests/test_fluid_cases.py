@@ -52,6 +52,16 @@ def test_tank_case_is_hydrostatic(tmp_path):
     assert s["max_speed_m_per_s"].max() < 1e-9
 
 
+def _assert_same_outputs(full, part):
+    """The two run folders' series and last VTK file are the same bit for bit."""
+    assert (full / "series.csv").read_text() == (part / "series.csv").read_text()
+    import meshio
+    a = meshio.read(full / "fluid_00004.vtu")
+    b = meshio.read(part / "fluid_00004.vtu")
+    assert np.array_equal(a.points, b.points)
+    assert np.array_equal(a.point_data["pressure_Pa"], b.point_data["pressure_Pa"])
+
+
 def test_resume_continues_bit_for_bit(tmp_path):
     args = ["--set", "run.t_end=0.02", "--set", "run.output_every=0.005", "--set", "run.checkpoint_every=10"]
     full, part = tmp_path / "full", tmp_path / "part"
@@ -62,20 +72,14 @@ def test_resume_continues_bit_for_bit(tmp_path):
     r = run_fluid_case(case, part, echo=lambda m: None, stop_after=15)
     assert r["status"] == "interrupted" and (part / "checkpoint.npz").exists()
     assert main(["resume", str(part)]) == 0
-    assert (full / "series.csv").read_text() == (part / "series.csv").read_text()
-    import meshio
-    a = meshio.read(full / "fluid_00004.vtu")
-    b = meshio.read(part / "fluid_00004.vtu")
-    assert np.array_equal(a.points, b.points)
-    assert np.array_equal(a.point_data["pressure_Pa"], b.point_data["pressure_Pa"])
+    _assert_same_outputs(full, part)
 
 
-def test_a_signal_stops_the_run_at_a_step_with_its_checkpoint_and_resume_continues_bit_for_bit(tmp_path):
+def test_a_signal_stops_the_run_at_a_step_with_its_checkpoint_and_resume_continues_bit_for_bit(tmp_path, signal_at_first_line):
     # SIGTERM (or Ctrl-C) during a run: it stops at its next step boundary with a checkpoint
     # written there (no steps lost), says so in its log, and `ferrox resume` then gives the
     # uninterrupted run's outputs bit for bit. The signal is sent by the run's first log line,
     # so it arrives before the first step (a deterministic place to stop: after step 1).
-    import os
     import signal
     from ferrox.config import load_case
     from ferrox.fluidcase import run_fluid_case
@@ -85,27 +89,15 @@ def test_a_signal_stops_the_run_at_a_step_with_its_checkpoint_and_resume_continu
     case = load_case(ROOT / "cases" / "dam_break.toml", args)
     run_fluid_case(case, full, echo=lambda m: None)
     before = signal.getsignal(signal.SIGTERM)
-    sent = []
-
-    def echo(msg):
-        if not sent:
-            sent.append(msg)
-            os.kill(os.getpid(), signal.SIGTERM)
-
     with pytest.raises(RunInterrupted) as e:
-        run_fluid_case(case, part, echo=echo)
+        run_fluid_case(case, part, echo=signal_at_first_line(signal.SIGTERM))
     assert e.value.signum == signal.SIGTERM and e.value.step == 1
     assert signal.getsignal(signal.SIGTERM) is before  # the run's handlers are gone
     from ferrox.io.checkpoint import load_meta
     assert load_meta(part / "checkpoint.npz", ("rows",))["k_out"] == 0
     assert "stopped on SIGTERM at step 1" in (part / "log.txt").read_text()
     assert main(["resume", str(part)]) == 0
-    assert (full / "series.csv").read_text() == (part / "series.csv").read_text()
-    import meshio
-    a = meshio.read(full / "fluid_00004.vtu")
-    b = meshio.read(part / "fluid_00004.vtu")
-    assert np.array_equal(a.points, b.points)
-    assert np.array_equal(a.point_data["pressure_Pa"], b.point_data["pressure_Pa"])
+    _assert_same_outputs(full, part)
 
 
 def test_a_damaged_checkpoint_is_refused_by_name(tmp_path, capsys):

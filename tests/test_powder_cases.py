@@ -103,6 +103,15 @@ def test_powder_case_errors_name_the_field(tmp_path):
         load_case(ROOT / "cases" / "steel_balls.toml", ["bed.compress_hold=true"])
 
 
+def _assert_same_outputs(whole, cut):
+    """The two run folders' series and last particle file are the same bit for bit."""
+    assert (whole / "series.csv").read_text() == (cut / "series.csv").read_text()
+    import meshio
+    pa = meshio.read(whole / "particles_0000600.vtu").points
+    pb = meshio.read(cut / "particles_0000600.vtu").points
+    assert np.array_equal(pa, pb)
+
+
 def test_resume_continues_bit_for_bit(tmp_path):
     from ferrox.powdercase import _Stopped, run_powder_case
     overrides = ["particles.count=120", "container.radius=0.0025", "run.steps=600", "run.output_every=100",
@@ -114,19 +123,12 @@ def test_resume_continues_bit_for_bit(tmp_path):
     assert (tmp_path / "cut" / "checkpoint.npz").exists()
     assert main(["resume", str(tmp_path / "cut")]) == 0
     assert not (tmp_path / "cut" / "checkpoint.npz").exists()
-    a = (tmp_path / "whole" / "series.csv").read_text()
-    b = (tmp_path / "cut" / "series.csv").read_text()
-    assert a == b
-    import meshio
-    pa = meshio.read(tmp_path / "whole" / "particles_0000600.vtu").points
-    pb = meshio.read(tmp_path / "cut" / "particles_0000600.vtu").points
-    assert np.array_equal(pa, pb)
+    _assert_same_outputs(tmp_path / "whole", tmp_path / "cut")
 
 
-def test_a_signal_stops_the_run_with_its_checkpoint_and_resume_continues_bit_for_bit(tmp_path):
+def test_a_signal_stops_the_run_with_its_checkpoint_and_resume_continues_bit_for_bit(tmp_path, signal_at_first_line):
     # Ctrl-C during a powder run (sent by its first log line): it stops at its next recording
     # boundary with a checkpoint there; resumed, its outputs are the uninterrupted run's
-    import os
     import signal
     from ferrox.interrupt import RunInterrupted
     from ferrox.powdercase import run_powder_case
@@ -134,26 +136,13 @@ def test_a_signal_stops_the_run_with_its_checkpoint_and_resume_continues_bit_for
                  "run.checkpoint_every=1000", "run.views_at=[0.0]"]
     case = load_case(ROOT / "cases" / "steel_balls.toml", overrides)
     run_powder_case(case, tmp_path / "whole", echo=lambda m: None)
-    sent = []
-
-    def echo(msg):
-        if not sent:
-            sent.append(msg)
-            os.kill(os.getpid(), signal.SIGINT)
-
     with pytest.raises(RunInterrupted) as e:
-        run_powder_case(case, tmp_path / "cut", echo=echo)
+        run_powder_case(case, tmp_path / "cut", echo=signal_at_first_line(signal.SIGINT))
     assert e.value.signum == signal.SIGINT and e.value.step == 100
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert "stopped on SIGINT at step 100" in (tmp_path / "cut" / "log.txt").read_text()
     assert main(["resume", str(tmp_path / "cut")]) == 0
-    a = (tmp_path / "whole" / "series.csv").read_text()
-    b = (tmp_path / "cut" / "series.csv").read_text()
-    assert a == b
-    import meshio
-    pa = meshio.read(tmp_path / "whole" / "particles_0000600.vtu").points
-    pb = meshio.read(tmp_path / "cut" / "particles_0000600.vtu").points
-    assert np.array_equal(pa, pb)
+    _assert_same_outputs(tmp_path / "whole", tmp_path / "cut")
 
 
 def test_chain_structure_counts_radial_walls_and_reads_no_preference_on_a_lattice():
