@@ -1,7 +1,8 @@
 """Stopping a long run on request without losing its steps.
 
 While a fluid or powder run is going, SIGINT (Ctrl-C) or SIGTERM (``kill``, a batch
-system's time limit) asks it to stop at its next step boundary: the run writes a checkpoint
+system's time limit) asks it to stop at its next step boundary (a powder run: at its next
+recording): the run writes a checkpoint
 there, says so and stops, so that ``ferrox resume RUN_DIR`` continues bit for bit from that
 step (a checkpoint can be taken at any step, as the runs' ``stop_after`` tests show). A
 second Ctrl-C stops at once, keeping the checkpoint written before it. A signal is acted on
